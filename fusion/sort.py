@@ -15,7 +15,10 @@
      the offline stitching (people the IoU gate loses at ~7 fps keep their id);
   4. report confirmed tracks that were seen in this frame (or at most `report_lost` frames ago, at
      their predicted box), with the Kalman estimate or (`report_box="detection"`) the matched
-     detection's own box.
+     detection's own box — optionally (`report_size` = N > 1) re-sized to the median width and
+     height of the track's last N detection boxes about the detection's centre: a walker's box
+     width jitters with the arm swing and stride while the person's size does not, and the jitter
+     alone turns good detections into misses at IoU 0.5.
 Each instance owns its ids, numbered from 1.
 """
 from __future__ import annotations
@@ -61,6 +64,7 @@ class SortParams:
     # the box a track seen this frame is reported with: "kalman" (the filter's updated estimate,
     # SORT's) or "detection" (the matched detection's own box, as the offline recorder keeps)
     report_box: str = "kalman"
+    report_size: int = 0  # with "detection": > 1 = median size of the last N detection boxes
     min_score: float = 0.0  # detections below this are ignored
     high_score: float = 0.0  # detections below this only extend existing tracks (step 2b)
     low_iou_threshold: float = 0.5
@@ -76,6 +80,8 @@ class SortTracker:
         self.params = replace(params or self.default_params(), **overrides)
         if self.params.report_box not in ("kalman", "detection"):
             raise ValueError(f"report_box must be 'kalman' or 'detection', got {self.params.report_box!r}")
+        if self.params.report_size < 0:
+            raise ValueError(f"report_size must be >= 0 frames, got {self.params.report_size}")
         self.kf = BoxKalman()
         self.tracks: list[Track] = []
         self.frame_index = 0
@@ -193,9 +199,21 @@ class SortTracker:
             s = t.snapshot(self.id_prefix)
             if self.params.report_box == "detection" and t.time_since_update == 0 and t.boxes \
                     and t.boxes[-1][0] == self.frame_index:
-                s = replace(s, box_xyxy=tuple(float(v) for v in t.boxes[-1][1]))
+                s = replace(s, box_xyxy=self._reported_box(t))
             out.append(s)
         return out
+
+    def _reported_box(self, t: Track) -> tuple[float, float, float, float]:
+        """The box of a track seen this frame, under report_box="detection" (and report_size)."""
+        x1, y1, x2, y2 = (float(v) for v in t.boxes[-1][1])
+        n = self.params.report_size
+        if n <= 1:
+            return x1, y1, x2, y2
+        recent = np.array([b for _, b in list(t.boxes)[-n:]], float)
+        w = float(np.median(recent[:, 2] - recent[:, 0]))
+        h = float(np.median(recent[:, 3] - recent[:, 1]))
+        cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+        return cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2
 
     def track(self, track_id: str) -> Track:
         """The live track behind a snapshot's id (for skeletons, crops, history)."""

@@ -14,7 +14,10 @@ uses this module.
    and their colour descriptors (last / first `k` observations) are closer than `max_app`. Among
    the admissible pairs the cheapest one-to-one set is taken (Hungarian), repeatedly, so chains
    form. Two tracklets that overlap in time are never joined (two people).
-3. `interpolate(tracklets, max_gap)` fills gaps of up to `max_gap` frames inside each tracklet
+3. `smooth_sizes(tracklets, window)` gives every box the median width and height of the `window`
+   observations around it, about its own centre (the detector's width jitters with a walker's
+   arm swing and stride; a person's size does not).
+4. `interpolate(tracklets, max_gap)` fills gaps of up to `max_gap` frames inside each tracklet
    linearly (the people walk; at ~7 fps a gap of 10 frames is ~1.4 s).
 
 Pure: no files, clocks or sockets; cv2 only for the colour conversion of a crop.
@@ -219,10 +222,30 @@ def interpolate(tracklets: Iterable[Tracklet], max_gap: int = 10) -> list[Trackl
     return out
 
 
+def smooth_sizes(tracklets: Iterable[Tracklet], window: int = 11) -> list[Tracklet]:
+    """Each box re-sized to the median width and height of the `window` observations centred on
+    it (fewer at a tracklet's ends), keeping its centre; frames, scores, descriptors unchanged."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1 observations, got {window}")
+    out = []
+    for t in tracklets:
+        n = Tracklet(t.track_id)
+        b = np.array(t.boxes, float).reshape(-1, 4)
+        w, h = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
+        for i, (f, s, d) in enumerate(zip(t.frames, t.scores, t.descriptors)):
+            lo, hi = max(0, i - window // 2), i + window // 2 + 1
+            mw, mh = float(np.median(w[lo:hi])), float(np.median(h[lo:hi]))
+            cx, cy = (b[i, 0] + b[i, 2]) / 2, (b[i, 1] + b[i, 3]) / 2
+            n.add(f, (cx - mw / 2, cy - mh / 2, cx + mw / 2, cy + mh / 2), s, d)
+        out.append(n)
+    return out
+
+
 def postprocess(tracklets: Iterable[Tracklet], *, stitch_params: StitchParams | None = None,
-                max_gap: int = 10, do_stitch: bool = True) -> list[Tracklet]:
-    """Stitch (unless `do_stitch` is False), then interpolate gaps up to `max_gap` frames."""
-    tl = list(tracklets)
+                max_gap: int = 10, do_stitch: bool = True, size_window: int = 11) -> list[Tracklet]:
+    """Smooth box sizes over `size_window` observations (1 = off), stitch (unless `do_stitch` is
+    False), then interpolate gaps up to `max_gap` frames."""
+    tl = smooth_sizes(tracklets, size_window)
     if do_stitch:
         tl = stitch(tl, stitch_params)
     return interpolate(tl, max_gap)

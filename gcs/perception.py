@@ -28,7 +28,7 @@ from fusion.types import CameraPose, Detection, TrackSnapshot
 # 1-397 (docs/perception.md).
 TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "low_iou_threshold": 0.3,
                                     "recover_max_app": 0.12, "report_box": "detection",
-                                    "report_lost": 1}
+                                    "report_lost": 1, "report_size": 7}
 
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes

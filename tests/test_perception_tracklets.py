@@ -5,7 +5,7 @@ import pytest
 from fusion.detect import DetectorConfig, PersonDetector, weighted_box_fusion
 from fusion.trackers import make_tracker
 from fusion.tracklets import (StitchParams, Tracklet, TrackRecorder, colour_descriptor, interpolate,
-                              mot_rows, postprocess, stitch)
+                              mot_rows, postprocess, smooth_sizes, stitch)
 from fusion.types import Detection
 
 RED, BLUE = (30, 30, 200), (200, 60, 30)  # BGR shirts
@@ -45,6 +45,21 @@ def test_interpolation_fills_a_short_gap_and_leaves_a_long_one():
     assert out.scores[1] == pytest.approx(0.6)
     with pytest.raises(ValueError, match="max_gap"):
         interpolate([t], max_gap=-1)
+
+
+def test_size_smoothing_removes_width_jitter_and_keeps_the_walk():
+    t = Tracklet(1)
+    widths = [30, 30, 44, 30, 30, 30, 18, 30, 30]  # an arm swing, a narrow stride
+    for f, w in enumerate(widths, start=1):
+        t.add(f, box(100 + 5 * f, 150, w=w, h=80 + (f == 5) * 20), 0.9)
+    (out,) = smooth_sizes([t], window=5)
+    assert out.frames == t.frames and out.scores == t.scores
+    for f, b in zip(out.frames, out.boxes):
+        assert b == pytest.approx(box(100 + 5 * f, 150))  # every outlier gone, centres kept
+    (same,) = smooth_sizes([t], window=1)
+    assert same.boxes == t.boxes
+    with pytest.raises(ValueError, match="window"):
+        smooth_sizes([t], window=0)
 
 
 def test_stitching_joins_one_person_across_a_gap():
@@ -262,3 +277,17 @@ def test_sort_reports_the_detection_box_and_bridges_one_missed_frame():
     assert det.update([]) == []  # two missed frames: not reported
     with pytest.raises(ValueError, match="report_box"):
         make_tracker("sort", report_box="smoothed")
+
+
+def test_sort_reports_the_median_size_of_recent_detections_about_this_detection():
+    widths = [30, 30, 30, 30, 48, 30, 14]
+    dets = [[Detection(box(100 + 10 * f, 150, w=w), 0.9)] for f, w in enumerate(widths)]
+    raw = make_tracker("sort", iou_threshold=0.2, report_box="detection")
+    med = make_tracker("sort", iou_threshold=0.2, report_box="detection", report_size=5)
+    for f, d in enumerate(dets):
+        a, b = raw.update(d), med.update(d)
+        if f >= 2:
+            assert b[0].box_xyxy == pytest.approx(box(100 + 10 * f, 150))  # the walker, steady
+    assert a[0].box_xyxy == pytest.approx(dets[-1][0].box_xyxy)  # without: the jittering box
+    with pytest.raises(ValueError, match="report_size"):
+        make_tracker("sort", report_size=-1)
