@@ -142,6 +142,10 @@ class DetectorConfig:
     # no view has such a box; boxes outside the mirrored views keep their first-pass score
     flip_views: int = 0
     flip_below: float = 0.6
+    # reuse across frames (a video's frames in order, gcs.perception.Perception): a view whose last
+    # run found no box at all runs only every `empty_view_stride`-th frame (1 = every view every
+    # frame); one box found there and it runs every frame again
+    empty_view_stride: int = 1
 
 
 class PersonDetector:

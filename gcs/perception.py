@@ -33,8 +33,9 @@ TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "lo
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes
 # scoring below 0.6 -- on PETS09-S2L1 about the full flip's accuracy for 1.85 instead of 6 extra
-# network runs per frame (docs/perception.md). `gcs track` keeps mirroring every tile.
-LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2)
+# network runs per frame -- and tiles that found nobody re-checked every other frame (7.12 instead
+# of 7.85 runs per frame, MOTA -0.2); docs/perception.md.
+LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2)
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,9 @@ class Perception:
         self._pool = ThreadPoolExecutor(max(1, c.threads), thread_name_prefix="perception")
         self.frames = 0
         self.detections = 0
+        self.view_runs = 0  # detector network runs (first pass and mirrored)
+        self._views: list | None = None  # the views of the last frame, and for each view
+        self._idle: list[int] = []  # frames skipped since its last run found nothing (-1: found)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
@@ -105,6 +109,10 @@ class Perception:
         h, w = image.shape[:2]
         views = self.detector.views(w, h)
         c = self.detector.config
+        if views != self._views:  # first frame, or the stream changed size
+            self._views, self._idle = views, [-1] * len(views)
+        stride = max(1, c.empty_view_stride)
+        run = [i for i, k in enumerate(self._idle) if k < 0 or k + 1 >= stride]
 
         def spread(jobs):  # [(view, flip)] over the pool -> raw (boxes, scores) per job, in order
             idx = self._split(list(range(len(jobs))))
@@ -121,13 +129,31 @@ class Perception:
             return (np.concatenate([b.reshape(-1, 4) for b, _ in got]),
                     np.concatenate([s.reshape(-1) for _, s in got]))
 
+        def record(first):  # the first pass's raw results of the views run -> one per view
+            none = (np.zeros((0, 4)), np.zeros(0))
+            out = [none] * len(views)
+            for i, r in zip(run, first):
+                out[i] = r
+                self._idle[i] = -1 if len(r[1]) else 0
+            for i in set(range(len(views))) - set(run):
+                self._idle[i] += 1
+            self.view_runs += len(run)
+            return out
+
+        def mirrored(vs):
+            self.view_runs += len(vs)
+            return cat(spread([(v, True) for v in vs]))
+
         if c.flip and c.flip_views <= 0:  # every view mirrored: both passes in one round
-            got = spread([(v, False) for v in views] + [(v, True) for v in views])
-            return self.detector.merge_views(image, views, got[:len(views)],
-                                             lambda _vs: cat(got[len(views):]))
-        per_view = spread([(v, False) for v in views])
-        return self.detector.merge_views(image, views, per_view,
-                                         lambda vs: cat(spread([(v, True) for v in vs])))
+            sel = [views[i] for i in run]
+            got = spread([(v, False) for v in sel] + [(v, True) for v in sel])
+            self.view_runs += len(sel)
+            per_view = record(got[:len(sel)])
+            return self.detector.merge_views(image, views, per_view,
+                                             lambda _vs: cat(got[len(sel):]) if sel else
+                                             (np.zeros((0, 4)), np.zeros(0)))
+        per_view = record(spread([(views[i], False) for i in run]))
+        return self.detector.merge_views(image, views, per_view, mirrored)
 
     def process(self, image: np.ndarray, *, ego_motion: np.ndarray | None = None,
                 detections: list[Detection] | None = None) -> list[TrackSnapshot]:

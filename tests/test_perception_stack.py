@@ -262,3 +262,30 @@ def test_camera_motion_and_ground_positions_from_poses():
     (out,) = with_ground_positions([snap], a)
     assert out.ground_en_m == pytest.approx((3.0, -2.0), abs=1e-6)
     assert with_ground_positions([snap], None)[0].ground_en_m is None
+
+
+def test_empty_views_are_rechecked_every_other_frame_and_people_keep_theirs(clip_frames):
+    import dataclasses
+
+    from gcs.perception import LIVE_DETECTOR, Perception, PerceptionConfig
+
+    img = clip_frames[0].image
+    blank = np.full_like(img, 90)
+    left = blank.copy()
+    left[:, :300] = img[:, :300]  # PETS's people on the left third only, an empty grey rest
+    every = PerceptionConfig(pose=None, detector=dataclasses.replace(LIVE_DETECTOR, flip=False,
+                                                                     empty_view_stride=1))
+    reuse = dataclasses.replace(every, detector=dataclasses.replace(every.detector, empty_view_stride=2))
+    with Perception(every) as a, Perception(reuse) as b:
+        runs = []
+        for _ in range(4):
+            before = b.view_runs
+            da, db = a.detect(left), b.detect(left)
+            runs.append(b.view_runs - before)
+            assert sorted(d.box_xyxy for d in db) == sorted(d.box_xyxy for d in da)  # nothing lost
+        assert a.view_runs == 4 * 6
+        # first frame: all six tiles; then the empty ones only every other frame
+        busy = runs[1]  # the tiles that found someone
+        assert runs == [6, busy, 6, busy] and 1 <= busy < 6, runs
+        # an empty frame empties every tile; people walking in are found within two frames
+        assert b.detect(blank) == [] and b.detect(img) == [] and len(b.detect(img)) == len(a.detect(img))

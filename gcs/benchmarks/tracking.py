@@ -66,12 +66,13 @@ def _parse_config(text: str) -> tuple[str, bool, int]:
     return name, opt != "", int(k or 0)
 
 
-def _detector_label(flip: bool, flip_views: int) -> str:
+def _detector_label(flip: bool, flip_views: int, empty_view_stride: int = 1) -> str:
+    reuse = f", empty tiles re-checked every {empty_view_stride} frames" if empty_view_stride > 1 else ""
     if not flip:
-        return "SSDLite 3x2 tiles"
+        return f"SSDLite 3x2 tiles{reuse}"
     if flip_views:
-        return f"SSDLite 3x2 tiles + flip of <= {flip_views} unsure tiles (WBF)"
-    return "SSDLite 3x2 tiles + flip (WBF)"
+        return f"SSDLite 3x2 tiles + flip of <= {flip_views} unsure tiles (WBF){reuse}"
+    return f"SSDLite 3x2 tiles + flip (WBF){reuse}"
 
 
 def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace, video: Path, out: Path,
@@ -102,7 +103,8 @@ def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace
     src.close()
     out_offline.write_text("".join(r + "\n" for r in mot_rows(postprocess(rec.tracklets()))))
     return {"frames": n, "wall_s": wall, "fps": n / wall, "cpu_s": cpu,
-            "load_avg": os.getloadavg()[0]}
+            "load_avg": os.getloadavg()[0], "empty_view_stride": det.empty_view_stride,
+            "runs_per_frame": perception.view_runs / max(n, 1)}
 
 
 def _public_reference(video: Path, out: Path) -> None:
@@ -150,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
             rows.append({"tracker": tracker, "flip": flip, "flip_views": flip_views, "output": output, **speed, "all": whole,
                          **halves})
         print(f"{tag}: {speed['frames']} frames in {speed['wall_s']:.1f} s "
-              f"({speed['fps']:.1f} fps, cpu {speed['cpu_s']:.0f} s, load average "
+              f"({speed['fps']:.1f} fps, cpu {speed['cpu_s']:.0f} s, "
+              f"{speed['runs_per_frame']:.2f} detector runs per frame, load average "
               f"{speed['load_avg']:.1f} at the end)", flush=True)
 
     print("\n| tracker | detector | output | frames | MOTA | IDF1 | HOTA | IDsw "
@@ -160,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         a = r["all"]
         tr = f"{r['train']['MOTA']:.1f} / {r['train']['IDF1']:.1f}" if "train" in r else "-"
         te = f"{r['test']['MOTA']:.1f} / {r['test']['IDF1']:.1f}" if "test" in r else "-"
-        detector = _detector_label(r["flip"], r["flip_views"])
+        detector = _detector_label(r["flip"], r["flip_views"], r["empty_view_stride"])
         print(f"| {r['tracker']} + MoveNet-{args.pose} (ours) | {detector} | {r['output']} "
               f"| {r['frames']} | {a['MOTA']:.1f} | {a['IDF1']:.1f} | {a['HOTA']:.1f} | {a['IDSW']} "
               f"| {tr} | {te} | {r['fps']:.1f} | {r['fps'] / VIDEO_FPS:.2f} "
