@@ -18,7 +18,7 @@ Bus topics (payload type):
   alert          Alert                             alerts for the pilot (publish with id=0; the alerts stage numbers them)
   alert_ack      Alert                             an alert as acknowledged (acknowledged_s/_by set)
   intent         Intent                            what the pilot asked for (from ui/)
-  detections     (Frame, list[Detection])          raw detector output, when a stage publishes it (recorded)
+  detections     (Frame, list[Detection])          the detector's output for a frame (gcs/stages/perception.py; recorded)
   truth          dict                              simulation only: one frame's people {seq, t_capture_s, people:
                                                    [{person_id, watch_id, box_xyxy, ground_en_m, visible_fraction}]}
                                                    (gcs/stages/sim_truth.py); recorded for accuracy against truth

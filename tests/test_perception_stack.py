@@ -193,6 +193,7 @@ def test_station_stage_turns_frames_into_tracks(clip_frames):
         cfg["perception"] = {"pose": "none", "tracker_params": {"n_init": 1}}
         station = Station(cfg)
         out = station.bus.subscribe("tracks")
+        raw = station.bus.subscribe("detections")
         station.add_stage("perception", perception_stage, restart=False)
         runner = asyncio.create_task(station.run())
         while "perception" not in station.resources:  # models loaded, subscribed
@@ -201,11 +202,18 @@ def test_station_stage_turns_frames_into_tracks(clip_frames):
         for f in clip_frames[:6]:
             station.bus.publish("frame", f)
             results.append(await asyncio.wait_for(out.get(), 60))
+        detections = [raw.get_nowait() for _ in range(6)]
         station.stop()
         await runner
-        return station, results
+        return station, results, detections
 
-    station, results = asyncio.run(go())
+    station, results, detections = asyncio.run(go())
+    # the detector's output is published too (the recorder keeps it), one list per frame, with the
+    # boxes the tracks came from
+    assert [frame.seq for frame, _ in detections] == [1, 2, 3, 4, 5, 6]
+    for (_, dets), (_, snaps) in zip(detections, results):
+        seen = [t for t in snaps if t.time_since_update == 0]
+        assert len(dets) >= len(seen) >= 1 and all(d.score >= 0.15 for d in dets)
     assert [frame.seq for frame, _ in results] == [1, 2, 3, 4, 5, 6]
     assert all(len(snaps) >= 2 for _, snaps in results[1:])
     assert station.state.tracks == results[-1][1]

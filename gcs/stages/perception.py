@@ -1,4 +1,6 @@
-"""Station stage: bus "frame" (latest wins) -> perception -> bus ("tracks", (frame, [TrackSnapshot])).
+"""Station stage: bus "frame" (latest wins) -> perception -> bus ("tracks", (frame, [TrackSnapshot]))
+and ("detections", (frame, [Detection])), the detector's output the tracker was given (recorded, so
+a review can re-run a tracker on a mission without the detector).
 
 Inference runs in a worker thread (the stack itself spreads over the cores), so the event loop keeps
 serving telemetry and watches; while it works, newer frames replace older ones in the queue of one,
@@ -33,7 +35,7 @@ async def perception_stage(station) -> None:
             # the drone moves: tracks are carried by the ground's image motion since the last
             # processed frame (known from the camera poses) before they are matched
             ego = ego_motion_from_poses(prev_camera, frame.camera)
-            tracks = await asyncio.to_thread(perception.process, frame.image, ego_motion=ego)
+            dets, tracks = await asyncio.to_thread(_step, perception, frame.image, ego)
             tracks = with_ground_positions(tracks, frame.camera)
             prev_camera = frame.camera
             frames += 1
@@ -41,11 +43,17 @@ async def perception_stage(station) -> None:
                          latency_s=time.monotonic() - t0,
                          fps=frames / max(time.monotonic() - t_start, 1e-9))
             station.state.tracks = tracks
+            station.bus.publish("detections", (frame, dets))
             station.bus.publish("tracks", (frame, tracks))
     finally:
         sub.close()
         perception.close()
         station.resources.pop("perception", None)
+
+
+def _step(perception: Perception, image, ego):
+    dets = perception.detect_frame(image)
+    return dets, perception.track_frame(image, dets, ego_motion=ego)
 
 
 stage = perception_stage
