@@ -26,7 +26,11 @@ Bus topics (payload type):
 from __future__ import annotations
 
 import asyncio
+import faulthandler
 import logging
+import signal
+import sys
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -85,6 +89,8 @@ class Station:
             backoff = min(backoff * 2, 10.0)
 
     async def run(self, duration_s: float | None = None) -> None:
+        disarm = _arm_shutdown_watchdog(float(self.cfg.get("station", {}).get("shutdown_grace_s",
+                                                                             SHUTDOWN_GRACE_S)))
         tasks = [asyncio.create_task(self._supervise(n, s, r), name=n) for n, s, r in self._stages]
         try:
             if duration_s is None:
@@ -99,3 +105,40 @@ class Station:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
+            disarm()
+
+
+# Ctrl-C must give the pilot the terminal back even when a part hangs on the way out (a library
+# thread that never returns keeps the interpreter from exiting): after this long the process prints
+# every thread's stack to stderr and exits with status 1. Committed recording rows survive (crash-safe).
+SHUTDOWN_GRACE_S = 20.0
+
+
+def _arm_shutdown_watchdog(grace_s: float) -> Callable[[], None]:
+    """Chain onto the SIGINT handler in force (asyncio.run's, which cancels the main task): on Ctrl-C
+    also arm faulthandler's C-level timer, which fires even if Python threads are stuck. Only from
+    the main thread; `grace_s` <= 0 turns it off. Returns what puts the previous handler back (the
+    timer, once armed, stays: the hang may come after the loop, at interpreter exit)."""
+    if grace_s <= 0 or threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    prev = signal.getsignal(signal.SIGINT)
+    if not callable(prev):
+        return lambda: None
+
+    armed = []
+
+    def on_sigint(signum, frame):
+        if not armed:  # the first Ctrl-C starts the countdown; a second one does not restart it
+            armed.append(True)
+            print(f"stopping (if this takes over {grace_s:.0f} s, the process prints its threads and "
+                  "exits)", file=sys.stderr, flush=True)
+            faulthandler.dump_traceback_later(grace_s, exit=True)
+        prev(signum, frame)
+
+    signal.signal(signal.SIGINT, on_sigint)
+
+    def disarm() -> None:
+        if signal.getsignal(signal.SIGINT) is on_sigint:
+            signal.signal(signal.SIGINT, prev)
+
+    return disarm

@@ -65,3 +65,55 @@ def test_gcs_help_lists_commands_fast():
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "--set", "nodot=1", "data", "where"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "section.key=value" in r.stderr
+
+
+HANGING_STATION = r'''
+import asyncio, sys, threading, time
+from gcs.station import Station
+
+async def stuck_on_the_way_out(station):
+    try:
+        await asyncio.Event().wait()
+    finally:  # a library thread that never returns keeps the interpreter from exiting
+        threading.Thread(target=time.sleep, args=(600,)).start()
+
+async def polite(station):
+    try:
+        await asyncio.Event().wait()
+    finally:
+        print("polite stage closed", flush=True)
+
+async def main(stages):
+    st = Station({"station": {"shutdown_grace_s": 2}})
+    for s in stages:
+        st.add_stage(s.__name__, s, restart=False)
+    print("running", flush=True)
+    await st.run()
+
+asyncio.run(main([polite] + ([stuck_on_the_way_out] if sys.argv[1] == "hang" else [])))
+'''
+
+
+@pytest.mark.parametrize("case", ["hang", "clean"])
+def test_ctrl_c_ends_the_station_even_when_a_part_hangs_on_the_way_out(case):
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-c", HANGING_STATION, case], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "running"
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    took = time.monotonic() - t0
+    assert "polite stage closed" in out  # the stages' own clean-up ran first
+    if case == "hang":
+        assert p.returncode == 1 and took < 20, (p.returncode, took)  # grace 2 s, then out
+        assert "stopping" in err and "Thread 0x" in err, err[-800:]  # every thread's stack, printed
+    else:  # nothing stuck: out at once, as an interrupted Python program ends
+        assert p.returncode == -signal.SIGINT and took < 5, (p.returncode, took, err[-500:])

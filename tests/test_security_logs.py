@@ -68,7 +68,12 @@ def test_a_flight_at_debug_level_logs_no_profile(tmp_path):
             time.sleep(1.0)
         time.sleep(3.0)  # a few more seconds of profiles refreshed, tags, alerts
         fly.send_signal(signal.SIGINT)
-        fly.wait(timeout=30)
+        try:
+            fly.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            fly_log.seek(0)
+            raise AssertionError("gcs fly did not stop within 30 s of Ctrl-C; its last output:\n"
+                                 + fly_log.read()[-3000:]) from None
     finally:
         for p in (fly, sim):
             if p is not None and p.poll() is None:
