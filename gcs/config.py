@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 DEFAULTS: dict[str, Any] = {
-    "station": {"id": "gcs1", "log_level": "info", "log_json": False},
+    "station": {"id": "gcs1", "log_level": "info", "log_json": False, "shutdown_grace_s": 20.0},
     "vehicle": {"plugin": "mavlink", "connect": "udpin://127.0.0.1:14540", "timeout_s": 10.0,
                 "link_loss_s": 3.0, "command_timeout_s": 3.0,
                 "signing_key": ""},  # MAVLink 2 signing: 64 hex digits or a passphrase (docs/security.md)

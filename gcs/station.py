@@ -90,7 +90,7 @@ class Station:
 
     async def run(self, duration_s: float | None = None) -> None:
         disarm = _arm_shutdown_watchdog(float(self.cfg.get("station", {}).get("shutdown_grace_s",
-                                                                             SHUTDOWN_GRACE_S)))
+                                                                             SHUTDOWN_GRACE_S)))  # gcs/config.py
         tasks = [asyncio.create_task(self._supervise(n, s, r), name=n) for n, s, r in self._stages]
         try:
             if duration_s is None:
