@@ -134,9 +134,13 @@ class Perception:
             out = [none] * len(views)
             for i, r in zip(run, first):
                 out[i] = r
-                self._idle[i] = -1 if len(r[1]) else 0
-            for i in set(range(len(views))) - set(run):
-                self._idle[i] += 1
+            # a view is busy when any box found (by any view) reaches into it: a person straddling
+            # two tiles keeps both running, so the one box that holds them whole is never missing
+            found = np.concatenate([b.reshape(-1, 4) for b, _ in first]) if first else np.zeros((0, 4))
+            for i, (x1, y1, x2, y2) in enumerate(views):
+                busy = bool(np.any((found[:, 0] < x2) & (found[:, 2] > x1) & (found[:, 1] < y2)
+                                   & (found[:, 3] > y1)))
+                self._idle[i] = -1 if busy else (0 if i in run else self._idle[i] + 1)
             self.view_runs += len(run)
             return out
 

@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     logging.getLogger().setLevel(logging.WARNING)
-    cfg_args = []
+    # the top-level `gcs --set KEY=VALUE` settings go on to each demo run
+    cfg_args = [x for kv in (getattr(args, "set", None) or []) for x in ("--set", kv)]
     modes = args.mode or ["real", "sim"]
     results = [_one(cfg_args, m, args) for m in modes]
     doc = {"bench": "demo", "duration_s": args.duration, "scenario": args.scenario, "size": args.size,
