@@ -91,7 +91,7 @@ class Perception:
         self.detections = 0
         self.view_runs = 0  # detector network runs (first pass and mirrored)
         self._views: list | None = None  # the views of the last frame, and for each view
-        self._idle: list[int] = []  # frames skipped since its last run found nothing (-1: found)
+        self._idle: list[int] = []  # frames each view was skipped while idle (-1: busy, runs next frame)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
