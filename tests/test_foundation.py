@@ -99,8 +99,11 @@ def test_ctrl_c_ends_the_station_even_when_a_part_hangs_on_the_way_out(case):
     import signal
     import time
 
+    # a test run started in the background (`cmd &`) ignores SIGINT, and children inherit that: the
+    # station must see Ctrl-C as a terminal would deliver it
     p = subprocess.Popen([sys.executable, "-c", HANGING_STATION, case], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert p.stdout.readline().strip() == "running"
         time.sleep(0.3)

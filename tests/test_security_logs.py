@@ -58,9 +58,12 @@ def test_a_flight_at_debug_level_logs_no_profile(tmp_path):
     fly = None
     try:
         time.sleep(2.0)
+        # Ctrl-C as a terminal delivers it, even when this test run was started in the background
+        # (`cmd &` ignores SIGINT, and children inherit that)
         fly = subprocess.Popen(gcs + ["--set", "web.supervisor_port=0", "fly", "--connect", f"udpin://127.0.0.1:{port}",
                                       "--zenoh", endpoint, "--record", str(rec), "--headless"],
-                               cwd=ROOT, stdout=fly_log, stderr=subprocess.STDOUT)
+                               cwd=ROOT, stdout=fly_log, stderr=subprocess.STDOUT,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.monotonic() + 90
         while NAMES["Ana"] not in _recorded_names(rec):
             assert fly.poll() is None and sim.poll() is None, "a process ended early"
