@@ -142,9 +142,9 @@ class DetectorConfig:
     # no view has such a box; boxes outside the mirrored views keep their first-pass score
     flip_views: int = 0
     flip_below: float = 0.6
-    # reuse across frames (a video's frames in order, gcs.perception.Perception): a view whose last
-    # run found no box at all runs only every `empty_view_stride`-th frame (1 = every view every
-    # frame); one box found there and it runs every frame again
+    # reuse across frames (a video's frames in order, gcs.perception.Perception): a view that no box
+    # found in the last frame (by any view) reaches into runs only every `empty_view_stride`-th
+    # frame (1 = every view every frame); once a box reaches into it, it runs every frame again
     empty_view_stride: int = 1
 
 

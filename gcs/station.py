@@ -38,6 +38,7 @@ from typing import Any
 from fusion.types import Alert, Intent, StationState  # noqa: F401  (re-exported)
 from gcs.bus import Bus
 from gcs.clock import StationClock
+from gcs.config import DEFAULTS
 
 log = logging.getLogger("gcs.station")
 
@@ -89,8 +90,9 @@ class Station:
             backoff = min(backoff * 2, 10.0)
 
     async def run(self, duration_s: float | None = None) -> None:
-        disarm = _arm_shutdown_watchdog(float(self.cfg.get("station", {}).get("shutdown_grace_s",
-                                                                             SHUTDOWN_GRACE_S)))  # gcs/config.py
+        grace_s = self.cfg.get("station", {}).get("shutdown_grace_s",
+                                                 DEFAULTS["station"]["shutdown_grace_s"])
+        disarm = _arm_shutdown_watchdog(float(grace_s))
         tasks = [asyncio.create_task(self._supervise(n, s, r), name=n) for n, s, r in self._stages]
         try:
             if duration_s is None:
@@ -108,14 +110,13 @@ class Station:
             disarm()
 
 
-# Ctrl-C must give the pilot the terminal back even when a part hangs on the way out (a library
-# thread that never returns keeps the interpreter from exiting): after this long the process prints
-# every thread's stack to stderr and exits with status 1. Committed recording rows survive (crash-safe).
-SHUTDOWN_GRACE_S = 20.0
-
-
 def _arm_shutdown_watchdog(grace_s: float) -> Callable[[], None]:
-    """Chain onto the SIGINT handler in force (asyncio.run's, which cancels the main task): on Ctrl-C
+    """Ctrl-C must give the pilot the terminal back even when a part hangs on the way out (a library
+    thread that never returns keeps the interpreter from exiting): after `grace_s` (the setting
+    station.shutdown_grace_s) the process prints every thread's stack to stderr and exits with
+    status 1; committed recording rows survive (crash-safe).
+
+    Chain onto the SIGINT handler in force (asyncio.run's, which cancels the main task): on Ctrl-C
     also arm faulthandler's C-level timer, which fires even if Python threads are stuck. Only from
     the main thread; `grace_s` <= 0 turns it off. Returns what puts the previous handler back (the
     timer, once armed, stays: the hang may come after the loop, at interpreter exit)."""
