@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.benchmarks import _browser as B
+from gcs.lab.benchmarks import _browser as B
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow,
               pytest.mark.skipif(not B.chromium_available(), reason="needs Debian chromium (make sysdeps)")]

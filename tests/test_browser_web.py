@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from fusion.types import Alert
-from gcs.benchmarks import _browser as B
+from gcs.lab.benchmarks import _browser as B
 from gcs.config import load_config
 from gcs.stages.alerts import alerts_stage
 from gcs.stages.web import web_stage

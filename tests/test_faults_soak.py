@@ -8,7 +8,7 @@ import pytest
 
 @pytest.mark.slow
 def test_short_soak_loses_nothing():
-    from gcs.benchmarks.soak import soak
+    from gcs.lab.benchmarks.soak import soak
 
     r = soak(minutes=0.25, watches=100, rate_hz=50.0, batch_hz=10.0, people=50, fps=10.0, warmup_s=3.0,
              progress=lambda _s: None)
@@ -24,7 +24,7 @@ def test_a_stalled_station_loses_no_watch_data():
     """The station's event loop frozen for 6 s (a machine overloaded by other jobs) while 300 watches
     stream: the batches that pile up meanwhile — more than the 10 000 the bus's queue used to hold —
     all reach the consumer, merged per watch; nothing dropped, so no data_dropped alert."""
-    from gcs.benchmarks.soak import soak
+    from gcs.lab.benchmarks.soak import soak
 
     r = soak(minutes=0.25, watches=300, rate_hz=50.0, batch_hz=10.0, people=10, fps=10.0, warmup_s=3.0,
              progress=lambda _s: None, stall_s=6.0, stall_every_s=8.0)

@@ -5,8 +5,8 @@ import numpy as np
 
 from drivers.sim.scenario import SCENARIO_DIR
 from fusion.identity_sim import run_matcher
-from gcs.datasets import PETS_GT
-from gcs.evals.fusion_pets import build_stream
+from drivers.datasets import PETS_GT
+from gcs.lab.evals.fusion_pets import build_stream
 
 
 def test_pets09_with_a_perfect_tracker_tags_the_wearers():

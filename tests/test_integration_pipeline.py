@@ -82,7 +82,7 @@ def test_demo_tags_a_track_with_the_watch_its_person_wears(demo_sim_perception_r
 
 @pytest.mark.slow
 def test_demo_recording_opens_in_review(demo_run):
-    from gcs.replay import Mission
+    from gcs.recording.replay import Mission
 
     p, rec = demo_run
     assert p.returncode == 0
@@ -198,7 +198,7 @@ def test_a_video_file_reaches_perception_and_a_missing_one_says_why():
 
     from gcs.bootstrap import bootstrap
     from gcs.config import load_config
-    from gcs.datasets import vtest_avi
+    from drivers.datasets import vtest_avi
 
     class Link:
         pass

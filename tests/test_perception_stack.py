@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fusion import models
-from gcs.datasets import PETS_GT, vtest_avi
+from drivers.datasets import PETS_GT, vtest_avi
 
 CLIP_FRAMES = 30
 

@@ -146,7 +146,7 @@ def test_wbf_averages_agreeing_passes_and_halves_a_lone_box():
 
 def test_flip_pass_maps_boxes_back_to_the_unmirrored_frame():
     """A person left of centre must come back left of centre from the mirrored pass."""
-    from gcs.datasets import vtest_avi
+    from drivers.datasets import vtest_avi
     import cv2
 
     cap = cv2.VideoCapture(str(vtest_avi()))
@@ -219,7 +219,7 @@ def test_track_and_bench_options_are_checked(tmp_path):
 
 
 def test_bench_configs_parse_selective_flip():
-    from gcs.benchmarks.tracking import _parse_config
+    from gcs.lab.benchmarks.tracking import _parse_config
 
     assert _parse_config("sort") == ("sort", False, 0)
     assert _parse_config("sort+flip") == ("sort", True, 0)

@@ -11,14 +11,14 @@ from fusion.types import POSTURE_LABELS, POSTURES
 
 @pytest.fixture(scope="module")
 def sim_watch():
-    from gcs.posture_data import sim_watch_windows
+    from gcs.lab.posture_data import sim_watch_windows
 
     return sim_watch_windows(range(20, 22), seed=0, seconds_per_posture=20.0)
 
 
 @pytest.fixture(scope="module")
 def sim_video():
-    from gcs.posture_data import sim_video_windows
+    from gcs.lab.posture_data import sim_video_windows
 
     return sim_video_windows(range(300, 302), seed=0, views_per_person=1, view_seed=2, seconds_per_posture=15.0)
 

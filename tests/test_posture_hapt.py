@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fusion.types import POSTURES
-from gcs.hapt import OTHER, HaptError, load_recordings, windows
+from gcs.lab.hapt import OTHER, HaptError, load_recordings, windows
 
 
 @pytest.fixture(scope="module")

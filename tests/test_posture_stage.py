@@ -21,7 +21,7 @@ def walker():
     """12 s of one person walking, its skeleton seen from a hovering drone at 15 Hz, and its watch."""
     from drivers.sim import human as H
     from drivers.sim.imu import Impairments, watch_imu
-    from gcs.posture_data import View, movenet_like, project_window
+    from gcs.lab.posture_data import View, movenet_like, project_window
 
     motion = H.simulate_person([H.walk((20.0, 0.0), (20.0, 15.0))], height_m=1.75, seed=3, until_s=14.0)
     video = motion.resampled(15.0)

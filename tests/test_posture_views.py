@@ -9,7 +9,7 @@ from gcs.cli import main
 
 
 def test_low_views_are_low_and_shallow_and_the_rest_keep_their_ranges():
-    from gcs.posture_data import random_view
+    from gcs.lab.posture_data import random_view
 
     rng = np.random.default_rng(0)
     low = [random_view(rng, low_views=1.0) for _ in range(200)]
@@ -22,7 +22,7 @@ def test_low_views_are_low_and_shallow_and_the_rest_keep_their_ranges():
 
 
 def test_hover_jitter_drifts_slowly_instead_of_shaking_from_frame_to_frame():
-    from gcs.posture_data import hover_jitter
+    from gcs.lab.posture_data import hover_jitter
 
     rng = np.random.default_rng(1)
     e = np.stack([hover_jitter(rng, 60, 0.1) for _ in range(300)])
@@ -33,7 +33,7 @@ def test_hover_jitter_drifts_slowly_instead_of_shaking_from_frame_to_frame():
 
 
 def test_mirrored_windows_swap_sides_and_mirror_twice_is_the_original():
-    from gcs.posture_data import mirrored
+    from gcs.lab.posture_data import mirrored
 
     rng = np.random.default_rng(2)
     kp = rng.uniform(0, 100, (3, 5, 17, 3)).astype(np.float32)
@@ -45,7 +45,7 @@ def test_mirrored_windows_swap_sides_and_mirror_twice_is_the_original():
 
 
 def test_pets_people_are_split_into_folds_by_person():
-    from gcs.posture_data import PETS_FOLDS, pets_fold
+    from gcs.lab.posture_data import PETS_FOLDS, pets_fold
 
     ids = np.array([1, 1, 2, 3, 5, 8, 8, 13, 21, 3])
     f = pets_fold(ids, ids)
@@ -64,7 +64,7 @@ def test_training_arguments_out_of_range_are_refused(tmp_path, capsys):
 def _standing_from_the_demo_view(seed: int):
     """Skeleton windows of simulated people standing, seen 5 m up, camera 30° down, at 15 Hz."""
     from drivers.sim import human as H
-    from gcs.posture_data import View, movenet_like, project_window
+    from gcs.lab.posture_data import View, movenet_like, project_window
 
     rng = np.random.default_rng(seed)
     wins = []
@@ -90,7 +90,7 @@ def test_the_committed_video_model_does_not_read_people_standing_in_the_demo_vie
 
 @pytest.mark.slow
 def test_real_pets_windows_of_one_fold_share_no_person_with_the_training_split():
-    from gcs.posture_data import DataUnavailable, PETS_TEST_FOLD, video_splits
+    from gcs.lab.posture_data import DataUnavailable, PETS_TEST_FOLD, video_splits
 
     try:
         tr, _, te = video_splits(tiny=True, real_test_fold=PETS_TEST_FOLD, real_repeat=2)
@@ -110,7 +110,7 @@ def test_real_pose_keypoints_of_the_rendered_demo_are_not_read_as_falls():
     demo's drone (5 m up, camera 30° down): people who stand or walk are not said to have fallen.
     (The model before low views and measured keypoint noise said "fall" for a third of them.)"""
     from fusion.video_posture import VideoPostureModel
-    from gcs.evals.posture import rendered_cameras, rendered_keypoints, rendered_windows
+    from gcs.lab.evals.posture import rendered_cameras, rendered_keypoints, rendered_windows
 
     m = VideoPostureModel(threads=1)
     ys, said = [], []

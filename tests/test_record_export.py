@@ -9,9 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from gcs.benchmarks.recording import record_crowd
-from gcs.export import accuracy_over_time, export_all
-from gcs.replay import Mission
+from gcs.lab.benchmarks.recording import record_crowd
+from gcs.recording.export import accuracy_over_time, export_all
+from gcs.recording.replay import Mission
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_report_has_plots_and_accuracy_against_truth(mission, exported):
 def test_export_rejects_unknown_kinds_and_skips_video_without_video(mission, tmp_path):
     with pytest.raises(ValueError, match="unknown export"):
         export_all(mission, tmp_path, what=["mp4"])
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
     from fusion.types import VehicleState, GeoPoint
 
     rec = Recorder.create(tmp_path / "m", station_id="t")

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from fusion.types import Alert, Frame, ImuBatch, Intent, PostureEstimate, Tag, WatchProfile, WatchStatus
-from gcs.benchmarks.recording import record_crowd
-from gcs.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_CLOSED, STATUS_CRASHED, STATUS_DISK_FULL,
+from gcs.lab.benchmarks.recording import record_crowd
+from gcs.recording.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_CLOSED, STATUS_CRASHED, STATUS_DISK_FULL,
                           MIGRATIONS, Recorder, RecorderError, connect)
-from gcs.replay import Mission
+from gcs.recording.replay import Mission
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -128,7 +128,7 @@ CRASH_SCRIPT = textwrap.dedent("""
     import sys, time, numpy as np
     sys.path.insert(0, {repo!r})
     from fusion.types import Frame, ImuBatch, VehicleState
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
     rec = Recorder.create({root!r}, station_id="crash")
     print(rec.path, flush=True)
     t0 = time.monotonic(); k = 0
@@ -268,7 +268,7 @@ def _all_bytes(folder: Path) -> bytes:
 
 
 def test_purge_leaves_no_trace_of_one_watch(tmp_path, caplog):
-    from gcs.missions import purge_watch
+    from gcs.recording.missions import purge_watch
 
     secret_id, secret_name = "watch-QX93-alice", "Alice Quennell-Zybrowski"
     other_id, other_name = "watch-KB11-bob", "Bob Tamberlane"
@@ -311,7 +311,7 @@ def test_purge_leaves_no_trace_of_one_watch(tmp_path, caplog):
 
 
 def test_retention_deletes_old_missions_only(tmp_path):
-    from gcs.missions import apply_retention, list_missions
+    from gcs.recording.missions import apply_retention, list_missions
 
     old = Recorder.create(tmp_path, station_id="a", name="old")
     old.close()
@@ -333,7 +333,7 @@ def _gcs(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_real_flight_tlog_imports_as_a_telemetry_only_mission(tmp_path):
-    from gcs.datasets import flight_tlog
+    from drivers.datasets import flight_tlog
 
     r = _gcs("missions", "--dir", str(tmp_path), "import-tlog", str(flight_tlog()))
     assert r.returncode == 0, r.stderr
@@ -415,7 +415,7 @@ RLIMIT_SCRIPT = textwrap.dedent("""
     import json, resource, signal, sys, numpy as np
     sys.path.insert(0, {repo!r})
     from fusion.types import Frame, ImuBatch
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
     resource.setrlimit(resource.RLIMIT_FSIZE, (2_000_000, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
     stops = []
@@ -456,7 +456,7 @@ def _rerun_tag_sets(m: Mission, method: str = "paper-posture") -> list[tuple[flo
 def test_rerun_fusion_is_stored_beside_live_and_causal(crowd_mission, tmp_path):
     import shutil
 
-    from gcs.replay import rerun_fusion
+    from gcs.recording.replay import rerun_fusion
 
     _, path = crowd_mission
     copy = tmp_path / "copy"
@@ -485,7 +485,7 @@ def test_rerun_fusion_is_stored_beside_live_and_causal(crowd_mission, tmp_path):
 
 
 def test_a_busy_database_delays_the_recording_but_does_not_stop_it(tmp_path):
-    from gcs.replay import rerun_fusion
+    from gcs.recording.replay import rerun_fusion
 
     rec = Recorder.create(tmp_path, station_id="busy")
     other = sqlite3.connect(rec.path / DB_NAME, isolation_level=None)
@@ -509,7 +509,7 @@ def test_read_only_review_changes_no_byte_of_the_mission(crowd_mission, tmp_path
     import hashlib
     import shutil
 
-    from gcs.replay import rerun_fusion
+    from gcs.recording.replay import rerun_fusion
 
     _, path = crowd_mission
     copy = tmp_path / "evidence"
@@ -591,7 +591,7 @@ def test_rerun_with_another_watch_posture_model_reclassifies_the_recorded_imu(cr
     assert r.returncode == 0, r.stderr[-2000:]
     assert "aerotag+posture_watch.onnx:" in r.stdout
     from fusion.types import POSTURE_LABELS
-    from gcs.replay import _watch_postures_from_imu
+    from gcs.recording.replay import _watch_postures_from_imu
 
     with Mission.open(copy) as m:
         assert "aerotag+posture_watch.onnx" in m.methods()
@@ -612,7 +612,7 @@ def test_rerun_with_another_watch_posture_model_reclassifies_the_recorded_imu(cr
 
 def test_simulator_truth_is_matched_to_tracks_and_unbindable_rows_are_skipped(tmp_path):
     from fusion.types import TrackSnapshot
-    from gcs.export import accuracy_over_time
+    from gcs.recording.export import accuracy_over_time
 
     rec = Recorder.create(tmp_path, station_id="truth", max_pending_frames=10 ** 6)
     img = np.zeros((120, 160, 3), np.uint8)

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
-from gcs.benchmarks.recording import record_crowd
-from gcs.missions import purge_watch
-from gcs.recorder import DB_NAME, VIDEO_DIR
-from gcs.redaction import MARGIN, obscure, person_boxes, widen
-from gcs.replay import Mission
+from gcs.lab.benchmarks.recording import record_crowd
+from gcs.recording.missions import purge_watch
+from gcs.recording.recorder import DB_NAME, VIDEO_DIR
+from gcs.recording.redaction import MARGIN, obscure, person_boxes, widen
+from gcs.recording.replay import Mission
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -122,7 +122,7 @@ def test_purge_blurs_the_person_in_every_frame_and_leaves_the_others(recorded, t
 
 
 def test_export_after_purge_shows_the_blur_and_review_opens(recorded, tmp_path):
-    from gcs.export import export_all
+    from gcs.recording.export import export_all
 
     path = _copy(recorded, tmp_path)
     watch, track = _target(path)
@@ -182,7 +182,7 @@ def test_black_mode_fills_the_boxes_black(recorded, tmp_path):
 
 
 def test_an_interrupted_purge_is_completed_by_running_it_again(recorded, tmp_path, monkeypatch):
-    from gcs import redaction
+    from gcs.recording import redaction
 
     path = _copy(recorded, tmp_path)
     watch, track = _target(path)
@@ -220,8 +220,8 @@ def test_frames_stored_smaller_and_frames_between_track_rows_are_blurred_too(tmp
     perception skipped (no track row) between two rows get the interpolated box; beyond the hold after
     the track's last row nothing is touched."""
     from fusion.types import Frame, Tag, TrackSnapshot
-    from gcs.recorder import Recorder
-    from gcs.redaction import HOLD_FRAMES
+    from gcs.recording.recorder import Recorder
+    from gcs.recording.redaction import HOLD_FRAMES
 
     rng = np.random.default_rng(1)
     texture = rng.integers(0, 255, (360, 640, 3), np.uint8)  # sharp everywhere: a blur shows

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.benchmarks.recording import record_crowd
+from gcs.lab.benchmarks.recording import record_crowd
 
 REPO = Path(__file__).resolve().parent.parent
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -84,7 +84,7 @@ def _wait_for(page, what, predicate, timeout_s: float = 45.0):
 def test_review_in_the_browser(review, mission, tmp_path):
     from playwright.sync_api import sync_playwright
 
-    from gcs.replay import Mission
+    from gcs.recording.replay import Mission
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM,

@@ -9,7 +9,7 @@ import numpy as np
 
 from fusion.types import (Alert, Detection, Frame, ImuBatch, Intent, PostureEstimate, Tag, TrackSnapshot,
                           VehicleState, WatchProfile, WatchStatus)
-from gcs.replay import Mission
+from gcs.recording.replay import Mission
 
 # topic -> (an item as the station's stages publish it, the table it must land in)
 ITEMS = {

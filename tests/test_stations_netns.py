@@ -178,7 +178,7 @@ def test_two_stations_in_namespaces_over_a_veth_link_cut_and_healed(netns):
     try:
         _wait(lambda: a.last.get("listening"), "station A listening", children, 60)
         b = Child(netns.b, [here, "station-b", endpoint])
-        watches = Child(netns.b, ["-m", "gcs.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
+        watches = Child(netns.b, ["-m", "gcs.lab.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
                                   str(len(WATCHES)), "50", "10", "600"])
         children += [b, watches]
         _wait(lambda: "READY" in watches.lines, "the watches' publisher", children, 60)

@@ -127,7 +127,7 @@ def test_read_tlog_errors_are_clear(tmp_path):
 
 @pytest.fixture(scope="module")
 def real_timeline():
-    from gcs.datasets import flight_tlog
+    from drivers.datasets import flight_tlog
 
     return read_tlog(flight_tlog())
 

@@ -183,7 +183,7 @@ def test_h264_waits_for_a_keyframe_after_lost_frames():
 
 
 def test_gcs_relay_republishes_a_video_file_over_zenoh(station):
-    from gcs.datasets import vtest_avi
+    from drivers.datasets import vtest_avi
 
     video = vtest_avi()
     p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "relay", "--rtsp", str(video), "--connect", station.endpoint,

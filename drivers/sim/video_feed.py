@@ -57,7 +57,7 @@ def vtest_source(width: int = 1280, height: int = 720, *, max_frames: int = 300)
     """The first `max_frames` of PETS09-S2L1 (vtest.avi), scaled to width x height, looped."""
     import cv2
 
-    from gcs.datasets import vtest_avi
+    from drivers.datasets import vtest_avi
 
     cap = cv2.VideoCapture(str(vtest_avi()))
     frames = []

@@ -10,7 +10,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.datasets import FETCHERS, DataError, cache_dir
+    from drivers.datasets import FETCHERS, DataError, cache_dir
 
     if args.action == "where":
         print(cache_dir())

@@ -1,4 +1,4 @@
-"""`gcs eval NAME`: one evaluation per module in gcs/evals/."""
+"""`gcs eval NAME`: one evaluation per module in gcs/lab/evals/."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +7,7 @@ from gcs.commands._family import add_family, run_family
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_family(p, "gcs.evals", "evaluation")
+    add_family(p, "gcs.lab.evals", "evaluation")
 
 
 def run(args: argparse.Namespace) -> int:

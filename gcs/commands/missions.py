@@ -57,7 +57,7 @@ def _human_size(n: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.recorder import RecorderError
+    from gcs.recording.recorder import RecorderError
 
     try:
         return _run(args)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gcs import missions
+    from gcs.recording import missions
 
     if args.action == "list":
         infos = missions.list_missions(_root(args))
@@ -99,19 +99,19 @@ def _run(args: argparse.Namespace) -> int:
     if args.action == "import-tlog":
         tlog = args.tlog
         if tlog is None:
-            from gcs.datasets import flight_tlog
+            from drivers.datasets import flight_tlog
 
             tlog = flight_tlog()
         print(missions.import_tlog(tlog, _root(args), name=args.name))
         return 0
     if args.action == "export":
-        from gcs.export import export_all
+        from gcs.recording.export import export_all
 
         for kind, path in export_all(args.mission, args.out, what=args.what, clip=args.clip).items():
             print(f"{kind}: {path}")
         return 0
     if args.action == "rerun":
-        from gcs.replay import rerun_fusion
+        from gcs.recording.replay import rerun_fusion
 
         label = args.method if not args.watch_model else f"{args.method}+{Path(args.watch_model).name}"
         if args.watch_model and not Path(args.watch_model).is_file():
@@ -120,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"{label}: {steps} steps re-computed; review with --method {label}")
         return 0
     if args.action == "search":
-        from gcs.replay import Mission
+        from gcs.recording.replay import Mission
 
         with Mission.open(args.mission) as m:
             ids = m.find_watch(args.who)

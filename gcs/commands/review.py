@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _found(path, query: str, read_only: bool = False):
-    from gcs.replay import Mission
+    from gcs.recording.replay import Mission
     from ui.review import Found
 
     out = []
@@ -59,8 +59,8 @@ def _refill_trails(builder, mission, t_s: float, method: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.recorder import RecorderError
-    from gcs.replay import Mission, rerun_fusion
+    from gcs.recording.recorder import RecorderError
+    from gcs.recording.replay import Mission, rerun_fusion
 
     try:
         mission = Mission.open(args.mission, read_only=args.read_only)

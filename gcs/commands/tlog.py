@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.tlog import TlogError, read_tlog
 
     if args.real:
-        from gcs.datasets import DataError, flight_tlog
+        from drivers.datasets import DataError, flight_tlog
 
         try:
             path = flight_tlog()

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from fusion.types import Alert
 
 if TYPE_CHECKING:
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
     from gcs.station import Station
 
 log = logging.getLogger("gcs.stages.record")
@@ -64,7 +64,7 @@ def model_versions() -> dict[str, tuple[str, str]]:
 def open_recorder(station: "Station", root: str | Path | None = None) -> "Recorder | None":
     """Create this flight's mission folder under `root` (default: config `record.dir`); None when
     recording is off. Missions a crashed station left open there are recovered and reported."""
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
 
     rcfg = station.cfg.get("record", {})
     root = root or rcfg.get("dir")
@@ -83,7 +83,7 @@ def open_recorder(station: "Station", root: str | Path | None = None) -> "Record
         if target is not None and target.is_running():
             target.call_soon_threadsafe(station.bus.publish, "alert", alert)
 
-    from gcs.recorder import RecorderError
+    from gcs.recording.recorder import RecorderError
 
     try:
         rec = Recorder.create(root, station_id=station.cfg.get("station", {}).get("id", "gcs1"),
@@ -107,7 +107,7 @@ def open_recorder(station: "Station", root: str | Path | None = None) -> "Record
 def _apply_retention(station: "Station", root: Path, keep: Path) -> None:
     days = float(station.cfg.get("record", {}).get("retention_days") or 0)
     if days > 0:
-        from gcs.missions import apply_retention
+        from gcs.recording.missions import apply_retention
 
         for p in apply_retention(root, days, keep=[keep]):
             log.info("retention: deleted mission %s (older than %g days)", p.name, days)

@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from gcs.recorder import VIDEO_DIR, RecorderError
+from gcs.recording.recorder import VIDEO_DIR, RecorderError
 
 Box = tuple[float, float, float, float]
 VideoMode = Literal["blur", "black"]

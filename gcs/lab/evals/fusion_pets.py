@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
-    from gcs.datasets import SHARED, DataError, cache_dir, vtest_avi
+    from drivers.datasets import SHARED, DataError, cache_dir, vtest_avi
 
     path = SCENARIO_DIR / f"{args.scenario}.toml"
     try:

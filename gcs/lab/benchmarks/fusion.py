@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     if not args.skip_accuracy:
         from fusion.identity_sim import SimSetting, run_matcher, score, simulate
-        from gcs.evals.fusion import hard_settings
+        from gcs.lab.evals.fusion import hard_settings
 
         firsts = []
         worst = (101.0, "")

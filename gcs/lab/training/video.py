@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion.types import POSTURES
-from gcs.posture_data import LOW_VIEW_FRACTION, PETS_FOLDS, PETS_TEST_FOLD
-from gcs.training import _common as C
+from gcs.lab.posture_data import LOW_VIEW_FRACTION, PETS_FOLDS, PETS_TEST_FOLD
+from gcs.lab.training import _common as C
 
 HIDDEN = (100, 100, 100)
 VIDEO_RATE_HZ = 15.0
@@ -100,7 +100,7 @@ def evaluate(path: Path, te, *, threads: int) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from fusion.video_posture import feature_dim
-    from gcs.posture_data import video_splits
+    from gcs.lab.posture_data import video_splits
 
     if args.frames < 2 or args.pca < 1 or not 0 <= args.low_views <= 1 or not 0 <= args.real_fold < PETS_FOLDS:
         print(f"gcs train video: --frames must be >= 2, --pca >= 1, --low-views in [0, 1] and "

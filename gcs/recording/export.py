@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.types import POSTURE_LABELS, GeoPoint
-from gcs.replay import Mission
+from gcs.recording.replay import Mission
 
 EXPORTS = ("mot", "tags", "postures", "geojson", "clip", "report")
 EARTH_RADIUS_M = 6_378_137.0

@@ -41,7 +41,7 @@ import numpy as np
 from fusion.types import (Alert, Detection, Frame, ImuBatch, Intent, PostureEstimate, Tag, TrackSnapshot,
                           VehicleState, WatchProfile, WatchStatus)
 
-log = logging.getLogger("gcs.recorder")
+log = logging.getLogger("gcs.recording.recorder")
 
 DB_NAME = "mission.db"
 VIDEO_DIR = "video"

@@ -14,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    names = [n for n in members("gcs.benchmarks") if n != "all"]
+    names = [n for n in members("gcs.lab.benchmarks") if n != "all"]
     if args.only:
         names = [n for n in names if n.replace("_", "-") in args.only or n in args.only]
     failed = []

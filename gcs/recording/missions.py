@@ -3,7 +3,7 @@
 A missions root is a folder of mission folders (what `--record DIR` writes into). Purging a watch
 removes its profile, IMU, watch status, postures, tags, ground truth and every alert, action or event
 that names it or its wearer, blurs (or blacks out) the wearer in the stored video and drops the
-skeletons of their tracks (gcs/redaction.py), then VACUUMs and truncates the WAL so no deleted page
+skeletons of their tracks (gcs/recording/redaction.py), then VACUUMs and truncates the WAL so no deleted page
 keeps a copy; derived exports in the mission folder are deleted too. Log lines name missions and
 counts only; the mission's `events` table keeps an audit row of each purge (when, by whom, what).
 """
@@ -18,11 +18,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from fusion.types import GeoPoint, VehicleState
-from gcs.recorder import (DB_NAME, STATUS_IMPORTED, Recorder, RecorderError, _meta_get, _meta_set, connect,
+from gcs.recording.recorder import (DB_NAME, STATUS_IMPORTED, Recorder, RecorderError, _meta_get, _meta_set, connect,
                           is_live, is_mission, recover)
-from gcs.replay import Mission, MissionInfo, mission_span
+from gcs.recording.replay import Mission, MissionInfo, mission_span
 
-log = logging.getLogger("gcs.missions")
+log = logging.getLogger("gcs.recording.missions")
 
 EXPORTS_DIR = "exports"
 
@@ -59,8 +59,8 @@ class PurgeReport:
 
 def purge_watch(mission: str | Path, watch_id: str, *, video: str = "blur") -> PurgeReport:
     """Remove everything one watch (and its wearer's profile) left in a mission, and the wearer's
-    image from its stored video (`video`: "blur" or "black"; gcs/redaction.py says which boxes)."""
-    from gcs.redaction import VIDEO_MODES, drop_unindexed_segments, prepare_rewrite
+    image from its stored video (`video`: "blur" or "black"; gcs/recording/redaction.py says which boxes)."""
+    from gcs.recording.redaction import VIDEO_MODES, drop_unindexed_segments, prepare_rewrite
 
     path = Path(mission)
     if not watch_id:

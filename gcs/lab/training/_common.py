@@ -16,7 +16,7 @@ import numpy as np
 
 from fusion.types import POSTURES
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MODELS = REPO / "fusion" / "models"
 
 
@@ -36,7 +36,7 @@ def add_loop_arguments(p, *, epochs: int, lr: float, batch: int, stem: str, lr_h
 def start(args, command: str, load_splits: Callable[[], tuple]) -> tuple | None:
     """Threads and seeds set, then the (train, validation, test) splits; None (after saying why on
     stderr) when the data is not available."""
-    from gcs.posture_data import DataUnavailable
+    from gcs.lab.posture_data import DataUnavailable
 
     limit_threads(args.threads)
     seed_everything(args.seed)

@@ -13,7 +13,7 @@ import numpy as np
 
 from fusion.types import POSTURES
 from fusion.watch_posture import WINDOW_SAMPLES
-from gcs.training import _common as C
+from gcs.lab.training import _common as C
 
 HIDDEN = 200
 MLP = 100
@@ -90,7 +90,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.posture_data import watch_splits
+    from gcs.lab.posture_data import watch_splits
 
     splits = C.start(args, "gcs train watch", lambda: watch_splits(args.data, seed=args.seed, tiny=args.tiny))
     if splits is None:

@@ -32,7 +32,7 @@ from fusion.types import POSTURES
 
 FRAMES = (20, 30, 40, 50, 60, 70)
 PCA_DIMS = (20, 25, 30, 35, 40, 45, 50)
-DEFAULT_OUT = Path(__file__).resolve().parents[2] / "fusion" / "models" / "posture_eval.json"
+DEFAULT_OUT = Path(__file__).resolve().parents[3] / "fusion" / "models" / "posture_eval.json"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,7 +81,7 @@ def _pca_fit(f_tr: np.ndarray, f_te: np.ndarray, k: int, seed: int) -> tuple[np.
 
 def table2(args, progress) -> dict:
     from fusion.video_posture import window_features
-    from gcs.posture_data import video_splits
+    from gcs.lab.posture_data import video_splits
 
     frames = (20, 40, 60) if args.quick else FRAMES
     dims = (20, 50) if args.quick else PCA_DIMS
@@ -104,8 +104,8 @@ def table2(args, progress) -> dict:
 
 def table3(args, progress) -> dict:
     from fusion.video_posture import window_features
-    from gcs.posture_data import video_splits
-    from gcs.training._common import metrics
+    from gcs.lab.posture_data import video_splits
+    from gcs.lab.training._common import metrics
 
     people = 4 if args.quick else args.people
     tr, _, te = video_splits(seed=args.seed, n_frames=40, train_people=people, views=1,
@@ -128,8 +128,8 @@ def table3(args, progress) -> dict:
 
 def video_model(args, progress) -> dict:
     from fusion.video_posture import DEFAULT_MODEL, VideoPostureModel
-    from gcs.posture_data import video_splits
-    from gcs.training._common import metrics
+    from gcs.lab.posture_data import video_splits
+    from gcs.lab.training._common import metrics
 
     m = VideoPostureModel(args.video_model or DEFAULT_MODEL, threads=args.threads)
     out = {"model": m.model.metadata}
@@ -154,8 +154,8 @@ def video_model(args, progress) -> dict:
 
 def watch_model(args, progress) -> dict:
     from fusion.watch_posture import WatchPostureModel
-    from gcs.posture_data import DataUnavailable, hapt_other, hapt_watch_windows, watch_splits
-    from gcs.training._common import metrics
+    from gcs.lab.posture_data import DataUnavailable, hapt_other, hapt_watch_windows, watch_splits
+    from gcs.lab.training._common import metrics
 
     m = WatchPostureModel(threads=args.threads)
     _, _, te = watch_splits("both", seed=args.seed, tiny=args.quick)
@@ -175,9 +175,9 @@ def watch_model(args, progress) -> dict:
 
 
 def domain_gap(args, progress) -> dict:
-    from gcs.posture_data import watch_splits
-    from gcs.training._common import metrics, limit_threads
-    from gcs.training.watch import fit, predict
+    from gcs.lab.posture_data import watch_splits
+    from gcs.lab.training._common import metrics, limit_threads
+    from gcs.lab.training.watch import fit, predict
 
     limit_threads(args.threads)
     out = {}
@@ -197,11 +197,11 @@ def real_keypoints(args, progress) -> dict:
     """The video model on real MoveNet keypoints of real people (PETS09-S2L1, ground-truth boxes):
     windows labelled walk (ground speed > 0.6 m/s) or stand (< 0.2 m/s) from the ground truth's
     ground-plane positions; in between is left out. No jumps or falls happen in PETS. The figure is
-    on the people of the held-out fold (gcs.posture_data.PETS_TEST_FOLD; the committed model trains on
+    on the people of the held-out fold (gcs.lab.posture_data.PETS_TEST_FOLD; the committed model trains on
     the others' keypoints); "all_people" includes the training people and is not a held-out figure."""
     from fusion.video_posture import DEFAULT_MODEL, VideoPostureModel
-    from gcs.posture_data import PETS_FOLDS, PETS_TEST_FOLD, pets_video_windows
-    from gcs.training._common import metrics
+    from gcs.lab.posture_data import PETS_FOLDS, PETS_TEST_FOLD, pets_video_windows
+    from gcs.lab.training._common import metrics
 
     m = VideoPostureModel(args.video_model or DEFAULT_MODEL, threads=args.threads)
     out: dict = {"source": "PETS09-S2L1 (vtest.avi) ground-truth boxes, MoveNet Lightning, 7 fps -> 15 Hz",
@@ -227,10 +227,10 @@ def real_cross_validation(args, progress) -> dict:
     pooled figure covers all 19 people, none of them seen by the model that classified them."""
     import tempfile
 
-    from gcs.posture_data import PETS_FOLDS, video_splits
-    from gcs.training._common import limit_threads, metrics
-    from gcs.training._common import export_onnx
-    from gcs.training.video import evaluate, fit
+    from gcs.lab.posture_data import PETS_FOLDS, video_splits
+    from gcs.lab.training._common import limit_threads, metrics
+    from gcs.lab.training._common import export_onnx
+    from gcs.lab.training.video import evaluate, fit
 
     limit_threads(args.threads)
     people, epochs = (4, 3) if args.quick else (args.cv_people, args.cv_epochs)
@@ -269,7 +269,7 @@ def rendered_keypoints(scenario: str, threads: int, *, start_s: float = 1.0, sec
     """MoveNet Lightning keypoints of the simulator's *rendered* people (the CNN the live demo runs,
     on the truth boxes of people at least half visible and not cut by the border), seen from the
     scenario's own drone camera, with each person's true posture per frame; cached (`cache`)."""
-    from gcs.datasets import cache_dir
+    from drivers.datasets import cache_dir
 
     path = cache_dir("posture") / f"render_{scenario}_{start_s:g}+{seconds:g}s_{fps:g}fps_movenet_lightning.npz"
     if cache and path.is_file():
@@ -308,7 +308,7 @@ def rendered_windows(d: dict, n_frames: int, rate_hz: float, *, hop_s: float = 0
     to the model's rate, the label of pure windows (>= 90 % of frames one posture; -1 otherwise) and
     the frame index each window ends on."""
     from fusion.video_posture import resample_frames
-    from gcs.posture_data import window_labels
+    from gcs.lab.posture_data import window_labels
 
     fps = float(d["fps"])
     n_in = int(np.ceil((n_frames - 1) / rate_hz * fps)) + 1
@@ -347,7 +347,7 @@ def demo_view(args, progress) -> dict:
     the live demo's camera (5 m up, 30° down): the label mix the station would emit (every 0.5 s,
     all windows) against the truth's mix, and the accuracy on pure windows."""
     from fusion.video_posture import DEFAULT_MODEL, VideoPostureModel
-    from gcs.training._common import metrics
+    from gcs.lab.training._common import metrics
 
     m = VideoPostureModel(args.video_model or DEFAULT_MODEL, threads=args.threads)
     d = rendered_keypoints("demo", args.threads, seconds=150.0)  # ~3 CPU-min once, then cached
@@ -431,7 +431,7 @@ def _print_tables(res: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.posture_data import DataUnavailable
+    from gcs.lab.posture_data import DataUnavailable
 
     parts = args.only or list(PARTS)
     res: dict = {}

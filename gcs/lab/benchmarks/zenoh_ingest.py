@@ -95,7 +95,7 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float) -> dict
 
     link.add_listener(on_event)
     link.start()
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.lab.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
                              str(n), str(rate_hz), str(batch_hz), str(duration_s)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.getcwd()})

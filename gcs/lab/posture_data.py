@@ -62,7 +62,7 @@ class Split:
 # ---------------------------------------------------------------- watch
 
 def hapt_watch_windows(*, hop_s: float = 1.0):
-    from gcs.hapt import load_recordings, windows
+    from gcs.lab.hapt import load_recordings, windows
 
     return windows(load_recordings(), hop_s=hop_s)
 
@@ -394,7 +394,7 @@ _COCO_MIRROR = np.array([0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 1
 
 def pets_keypoints(threads: int = 1) -> dict:
     """MoveNet Lightning keypoints of every ground-truth box of PETS09-S2L1 (vtest.avi), cached."""
-    from gcs.datasets import PETS_GT, cache_dir, vtest_avi
+    from drivers.datasets import PETS_GT, cache_dir, vtest_avi
 
     cache = cache_dir("posture") / "pets09_s2l1_movenet_lightning.npz"
     if cache.is_file():

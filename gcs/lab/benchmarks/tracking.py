@@ -110,7 +110,7 @@ def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace
 def _public_reference(video: Path, out: Path) -> None:
     """SORT on MOTChallenge's public ACF detections (no detector, no pose)."""
     from drivers.video import open_source
-    from gcs.datasets import PETS_DET
+    from drivers.datasets import PETS_DET
     from gcs.perception import (Perception, PerceptionConfig, load_mot_detections, mot_lines,
                                 track_video)
 
@@ -125,8 +125,8 @@ def _public_reference(video: Path, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.datasets import PETS_GT, vtest_avi
-    from gcs.evals.track import evaluate
+    from drivers.datasets import PETS_GT, vtest_avi
+    from gcs.lab.evals.track import evaluate
 
     try:
         configs = [_parse_config(c) for c in args.configs]

@@ -1,6 +1,6 @@
 """Soak: 1000 watches at 50 Hz and 50 tracked people at 10 fps through a real station for --minutes.
 
-The watches run in their own process (gcs.benchmarks.zenoh_ingest's publisher: one Zenoh publisher and
+The watches run in their own process (gcs.lab.benchmarks.zenoh_ingest's publisher: one Zenoh publisher and
 liveliness token per watch, batches of 5 samples at 10 Hz); the station is a real Station with the
 watches stage (WatchLink -> bus "imu"), the station-link stage (people and alerts out to other stations)
 and a tracker stand-in that updates 50 tracks with ground positions and tags 10 times a second; a
@@ -138,7 +138,7 @@ def soak(minutes: float, watches: int, rate_hz: float, batch_hz: float, people: 
     st.add_stage("tracker", tracker)
     loop_thread = threading.Thread(target=lambda: asyncio.run(st.run()), daemon=True)
     loop_thread.start()
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.lab.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
                              str(watches), str(rate_hz), str(batch_hz), str(duration_s)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.getcwd()})

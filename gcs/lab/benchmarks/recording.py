@@ -249,7 +249,7 @@ def _pct(xs: list[float], q: float) -> float:
 
 def _put_cost_us(root: Path, n: int = 20_000) -> dict[str, float]:
     """The loop thread's whole share of recording: one `put_*` call per bus item (median of 5 runs)."""
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
 
     rec = Recorder.create(root, station_id="put", max_pending_frames=10 ** 9)
     acc = np.zeros((5, 3), np.float32)
@@ -292,7 +292,7 @@ def _seek_in_browser(mission: Path, *, n: int = 20) -> dict:
 
     from playwright.sync_api import sync_playwright
 
-    from gcs.replay import Mission
+    from gcs.recording.replay import Mission
 
     proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "review", str(mission), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -340,7 +340,7 @@ def write_long_mission(root: Path, *, hours: float, people: int = 30, fps: float
     and IMU at 10 Hz."""
     import cv2
 
-    from gcs.recorder import Recorder
+    from gcs.recording.recorder import Recorder
 
     jpegs = []
     for k in range(8):
@@ -396,8 +396,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sqlite3
 
-    from gcs.recorder import DB_NAME
-    from gcs.replay import Mission
+    from gcs.recording.recorder import DB_NAME
+    from gcs.recording.replay import Mission
 
     base = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="aerotag-bench-rec-"))
     results: dict = {}

@@ -4,7 +4,7 @@ The demo's station (simulated vehicle over MAVSDK, alerts, both web views) with 
 camera as its video: each frame is rendered from the scenario's drone viewpoint at --fps, run through
 the simulated perception (so the page gets real overlays: boxes, skeletons, labels), and put on the
 bus and in the station's state. "Capture" is the wall-clock instant before the frame is rendered;
-"painted" is when the page has shown it (the frame probe in gcs/benchmarks/_browser.py reads each
+"painted" is when the page has shown it (the frame probe in gcs/lab/benchmarks/_browser.py reads each
 JPEG's frame number from its COM segment). Also reported: painted frames per second, and how many
 frames the station produced. Goal: median <= 200 ms.
 
@@ -63,7 +63,7 @@ def _percentile(x: list[float], q: float) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.benchmarks import _browser as B
+    from gcs.lab.benchmarks import _browser as B
     from gcs.bootstrap import bootstrap
 
     if not B.chromium_available():

@@ -20,7 +20,7 @@ import numpy as np
 from fusion.detect import box_iou
 from fusion.types import (Alert, CameraIntrinsics, CameraPose, Frame, GeoPoint, PostureEstimate, StationState, Tag,
                           TrackSnapshot, VehicleState, WatchProfile, WatchStatus)
-from gcs.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_RECORDING, VIDEO_DIR, MissionNotFound,
+from gcs.recording.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_RECORDING, VIDEO_DIR, MissionNotFound,
                           RecorderError, _meta_get, connect, is_live, recover)
 
 # events a reviewer can jump between, besides alerts
@@ -344,7 +344,7 @@ class Mission:
         return best
 
     def purges(self) -> list[str]:
-        """The audit lines of the privacy purges done on this mission (gcs/missions.py), oldest first."""
+        """The audit lines of the privacy purges done on this mission (gcs/recording/missions.py), oldest first."""
         return [r[0] for r in self.con.execute("SELECT detail FROM events WHERE kind = 'purge' ORDER BY id")]
 
     def find_watch(self, query: str) -> list[str]:

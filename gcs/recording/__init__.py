@@ -1,0 +1,2 @@
+"""Recording and review: the mission folder (SQLite recorder, video), replay, exports, privacy redaction,
+the mission catalogue."""
