@@ -5,6 +5,12 @@ The ONNX model takes `imu` float32 (n, 120, 6) — acc x, y, z in m/s² (specifi
 included, watch frame) then gyro x, y, z in rad/s — and returns `probs` (n, 4) in POSTURES order;
 the input scaling is inside the model. Watches sample at their own rate: `resample` brings any
 rate to 20 Hz with a polyphase anti-aliasing filter.
+
+A watch sits on a wrist at any orientation, so the network never sees the watch's axes: the graph
+first turns each window into `gravity_frame_features` (along and across the window's mean gravity
+direction), which are the same for any fixed rotation of the watch. Whether the wearer *fell* is not
+the network's to say (a wrist at rest looks the same on a table and on the floor): `classify` hands
+that to fusion.wrist_fall (an impact, then lying still at a new tilt).
 """
 from __future__ import annotations
 
@@ -14,11 +20,29 @@ from pathlib import Path
 import numpy as np
 
 from fusion.posture import MODELS_DIR, OnnxClassifier, PostureInputError, decide
+from fusion.wrist_fall import FallGate
 
 WINDOW_RATE_HZ = 20.0
 WINDOW_S = 6.0
 WINDOW_SAMPLES = 120
 DEFAULT_MODEL = MODELS_DIR / "posture_watch.onnx"
+FEATURES = ("acc_along_g", "acc_across_g", "gyro_along_g", "gyro_across_g")
+
+
+def gravity_frame_features(x: np.ndarray) -> np.ndarray:
+    """(n, T, 6) acc + gyro in the watch frame -> (n, T, 4): acc and gyro along the window's mean
+    specific-force direction (gravity, for a window that is not free-falling) and the length of
+    what lies across it. Unchanged by any rotation of the watch that is fixed over the window; the
+    ONNX graph computes the same (gcs/lab/training/watch.py)."""
+    x = np.asarray(x, np.float64)
+    acc, gyro = x[..., :3], x[..., 3:]
+    g = acc.mean(axis=1, keepdims=True)
+    u = g / np.sqrt((g * g).sum(-1, keepdims=True) + 1e-6)
+    a_v = (acc * u).sum(-1, keepdims=True)
+    w_v = (gyro * u).sum(-1, keepdims=True)
+    a_h = np.sqrt(np.maximum((acc * acc).sum(-1, keepdims=True) - a_v ** 2, 0.0) + 1e-6)
+    w_h = np.sqrt(np.maximum((gyro * gyro).sum(-1, keepdims=True) - w_v ** 2, 0.0) + 1e-6)
+    return np.concatenate([a_v, a_h, w_v, w_h], -1).astype(np.float32)
 
 
 def resample(x: np.ndarray, rate_in_hz: float, rate_out_hz: float = WINDOW_RATE_HZ) -> np.ndarray:
@@ -69,12 +93,18 @@ def windows_at_20hz(acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray, rate_hz: float
 
 
 class WatchPostureModel:
-    """Batched watch posture classification on onnxruntime."""
+    """Batched watch posture classification on onnxruntime, falls by their impact signature
+    (fusion.wrist_fall.FallGate, which keeps per-watch state when `classify` is given subjects)."""
 
     def __init__(self, path: str | Path = DEFAULT_MODEL, *, threads: int | None = None,
                  min_confidence: float = 0.6) -> None:
         self.model = OnnxClassifier(path, threads=threads)
         self.min_confidence = min_confidence
+        self.falls = FallGate(rate_hz=WINDOW_RATE_HZ)
+
+    def forget(self, subject: str) -> None:
+        """Drop what the fall gate remembers of `subject` (a watch gone offline or restarted)."""
+        self.falls.forget(subject)
 
     def predict_proba(self, acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray) -> np.ndarray:
         """(n, 120, 3) acc and gyro at 20 Hz -> (n, 4) probabilities in POSTURES order."""
@@ -85,8 +115,12 @@ class WatchPostureModel:
         p[~finite] = 1.0 / p.shape[1]  # an unusable window says nothing
         return p
 
-    def classify(self, acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray,
-                 usable: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
-        """Labels (unknown below min_confidence or where not usable) and probabilities."""
+    def classify(self, acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray, usable: np.ndarray | None = None, *,
+                 subjects: list[str] | None = None, t_end_s: list[float] | None = None) -> tuple[list[str], np.ndarray]:
+        """Labels (unknown below min_confidence or where not usable) and probabilities, "fall" only
+        with the impact signature. With `subjects` (and each window's newest-sample time `t_end_s`,
+        in order of time per subject) an impact is followed across calls and a fall stays latched
+        while the wearer lies still; without, each window is judged alone."""
         p = self.predict_proba(acc_m_s2, gyro_rad_s)
+        p = self.falls.apply(acc_m_s2, gyro_rad_s, p, subjects=subjects, t_end_s=t_end_s, usable=usable)
         return decide(p, usable=usable, min_confidence=self.min_confidence), p

@@ -67,10 +67,18 @@ def hapt_watch_windows(*, hop_s: float = 1.0):
     return windows(load_recordings(), hop_s=hop_s)
 
 
+def still_not_lying(y: np.ndarray) -> np.ndarray:
+    """Watch labels: lying counts as still (`stand`). A wrist at rest cannot tell lying on a bed from
+    a forearm on a table; lying *after a fall* is the impact detector's (fusion.wrist_fall)."""
+    y = np.asarray(y, np.int64).copy()
+    y[y == POSTURES.index("fall")] = POSTURES.index("stand")
+    return y
+
+
 def _hapt_split(w, subjects, name: str) -> Split:
     m = np.isin(w.subject, subjects) & (w.label >= 0)
     x = np.concatenate([w.acc_m_s2[m], w.gyro_rad_s[m]], 2)
-    return Split(name, x, w.label[m].astype(np.int64), w.subject[m].astype(np.int64),
+    return Split(name, x, still_not_lying(w.label[m]), w.subject[m].astype(np.int64),
                  np.full(int(m.sum()), "hapt"))
 
 
@@ -83,8 +91,8 @@ def hapt_other(w) -> Split:
 
 
 def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 60.0, hop_s: float = 1.0) -> Split:
-    """Simulated wrist IMU windows (6 s at 20 Hz) of stand / walk / jump / fall (and lying after a
-    fall) from drivers/sim: each person wears the watch on a random wrist; the watch's own rate
+    """Simulated wrist IMU windows (6 s at 20 Hz) of stand / walk / jump and lying still after a fall
+    (labelled stand: still_not_lying) from drivers/sim: each person wears the watch on a random wrist; the watch's own rate
     (20, 25, 50 or 100 Hz), noise and bias vary by person, and its stream is resampled to 20 Hz."""
     try:
         from drivers.sim.imu import Impairments, watch_imu
@@ -108,6 +116,10 @@ def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 
         t20 = stream.t_true_s[0] + np.arange(n) / WINDOW_RATE_HZ
         k = np.clip(np.round((t20 - motion.t0_s) * motion.rate_hz).astype(int), 0, motion.n - 1)
         idx = posture_index_per_sample(motion.posture[k], WINDOW_RATE_HZ)
+        # lying still is still (still_not_lying); the falling itself keeps its label, so a window
+        # holding a fall and the lying after it is mixed and left out: the network learns how the
+        # wrist moves, the fall is fusion.wrist_fall's
+        idx[motion.activity[k] == "lie"] = POSTURES.index("stand")
         starts = np.arange(0, n - WINDOW_SAMPLES + 1, max(1, int(round(hop_s * WINDOW_RATE_HZ))))
         labels = window_labels(idx, starts, WINDOW_SAMPLES)
         for s0, lab in zip(starts, labels):

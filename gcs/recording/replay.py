@@ -557,8 +557,8 @@ def _watch_postures_from_imu(con: sqlite3.Connection, model_path: Path, step_s: 
         if len(ends) == 0:
             continue
         idx = ends[:, None] - WINDOW_SAMPLES + np.arange(WINDOW_SAMPLES)[None, :]
-        labels, probs = model.classify(a20[idx], g20[idx])
         last = np.minimum(((ends - 1) * rate / WINDOW_RATE_HZ).astype(int), len(t_watch) - 1)
+        labels, probs = model.classify(a20[idx], g20[idx], subjects=[w] * len(ends), t_end_s=t_watch[last].tolist())
         for k, lab in enumerate(labels):
             out.append((float(t_station[last[k]]), "watch", w, float(t_watch[last[k]]), lab,
                         json.dumps([round(float(x), 4) for x in probs[k]])))

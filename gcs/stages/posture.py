@@ -15,7 +15,8 @@ body's uprightness in the ground frame under the newest frame's camera pose (a "
 standing upright, a "stand"/"walk" of one far too short for where it stands: fusion.video_posture.
 upright_evidence, for cameras at most 60° down with intrinsics), the IMU stream has gaps of
 more than 10 % of the window, or the subject is switching posture (a new posture must be seen on two
-emissions in a row — fusion.posture.PostureSmoother).
+emissions in a row — fusion.posture.PostureSmoother). A watch reads "fall" only after the impact
+signature (fusion.wrist_fall: an impact, then lying still at a new tilt) and while it stays still.
 
 `PostureEngine` holds the buffers and does the work without asyncio, so it can be tested and
 replayed with any clock; `posture_stage` wires it to the bus.
@@ -101,6 +102,8 @@ class PostureEngine:
         if buf is None or abs(buf.rate_hz - batch.rate_hz) > 1e-6 or (buf.t and batch.t_watch_s < buf.t[-1] - 1.0):
             buf = self.watches[batch.watch_id] = _WatchBuf(batch.rate_hz, deque(), deque(), deque())
             self.smoother.forget("w:" + batch.watch_id)
+            if self.watch is not None:
+                self.watch.forget(batch.watch_id)
         if buf.t and batch.t_watch_s <= buf.t[-1]:
             return  # a duplicate or late batch (the link reorders before us; be safe)
         buf.t.append(float(batch.t_watch_s))
@@ -115,6 +118,8 @@ class PostureEngine:
     def forget_watch(self, watch_id: str) -> None:
         self.watches.pop(watch_id, None)
         self.smoother.forget("w:" + watch_id)
+        if self.watch is not None:
+            self.watch.forget(watch_id)
 
     # -------------------------------------------------------------- windows
     def _camera_stable(self, t0: float, t1: float) -> bool:
@@ -210,7 +215,7 @@ class PostureEngine:
         if self.watch is not None:
             ids, ts, acc, gyro, usable, short = self.watch_windows()
             if ids:
-                labels, probs = self.watch.classify(acc, gyro, usable=usable)
+                labels, probs = self.watch.classify(acc, gyro, usable=usable, subjects=ids, t_end_s=ts)
                 for wid, t, lab, p in zip(ids, ts, labels, probs):
                     out.append(PostureEstimate(t, "watch", wid, self.smoother.update("w:" + wid, lab),
                                                tuple(round(float(v), 4) for v in p)))

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.types import POSTURES
-from fusion.watch_posture import WINDOW_SAMPLES
+from fusion.watch_posture import FEATURES, WINDOW_SAMPLES, gravity_frame_features
 from gcs.lab.training import _common as C
 
 HIDDEN = 200
@@ -23,18 +23,31 @@ def build_model(mean: np.ndarray, std: np.ndarray):
     import torch
 
     class WatchNet(torch.nn.Module):
-        """(n, 120, 6) raw acc m/s² + gyro rad/s -> (n, 4) probabilities (logits on request)."""
+        """(n, 120, 6) raw acc m/s² + gyro rad/s -> gravity-frame features (n, 120, 4) -> (n, 4)
+        probabilities (logits on request)."""
 
         def __init__(self) -> None:
             super().__init__()
             self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
             self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
-            self.lstm = torch.nn.LSTM(6, HIDDEN, batch_first=True, bidirectional=True)
+            self.lstm = torch.nn.LSTM(len(FEATURES), HIDDEN, batch_first=True, bidirectional=True)
             self.head = torch.nn.Sequential(torch.nn.Linear(2 * HIDDEN, MLP), torch.nn.ReLU(),
                                             torch.nn.Dropout(0.2), torch.nn.Linear(MLP, len(POSTURES)))
 
+        @staticmethod
+        def features(x):
+            """fusion.watch_posture.gravity_frame_features, in torch ops that export to ONNX."""
+            acc, gyro = x[..., :3], x[..., 3:]
+            g = acc.mean(dim=1, keepdim=True)
+            u = g / torch.sqrt((g * g).sum(-1, keepdim=True) + 1e-6)
+            a_v = (acc * u).sum(-1, keepdim=True)
+            w_v = (gyro * u).sum(-1, keepdim=True)
+            a_h = torch.sqrt(torch.clamp((acc * acc).sum(-1, keepdim=True) - a_v * a_v, min=0.0) + 1e-6)
+            w_h = torch.sqrt(torch.clamp((gyro * gyro).sum(-1, keepdim=True) - w_v * w_v, min=0.0) + 1e-6)
+            return torch.cat([a_v, a_h, w_v, w_h], -1)
+
         def forward(self, x, logits: bool = False):
-            x = (x - self.mean) / self.std
+            x = (self.features(x) - self.mean) / self.std
             _, (h, _) = self.lstm(x)
             z = self.head(torch.cat([h[0], h[1]], dim=1))
             return z if logits else torch.softmax(z, dim=1)
@@ -42,18 +55,23 @@ def build_model(mean: np.ndarray, std: np.ndarray):
     return WatchNet()
 
 
+def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3, 3) rotations drawn uniformly over SO(3) (unit quaternions from a 4-D normal)."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+
+
 def augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A random rotation of the sensor frame (up to 35°; watches sit differently on wrists), small
-    gain and bias errors and noise, and a random circular time shift of periodic windows."""
+    """A uniformly random rotation of the sensor frame (a watch on a wrist points anywhere: HAPT's
+    waist phone and the simulated wrist must not teach an orientation), small gain and bias errors
+    and noise. The gravity-frame features make a fixed rotation irrelevant; the rotation keeps the
+    bias and noise, which live in the watch frame, honest."""
     n = len(x)
-    axis = rng.normal(size=(n, 3))
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    ang = rng.uniform(0, np.radians(35), n)
-    K = np.zeros((n, 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
-    K = K - K.transpose(0, 2, 1)
-    s, c = np.sin(ang)[:, None, None], np.cos(ang)[:, None, None]
-    R = np.eye(3)[None] + s * K + (1 - c) * (K @ K)
+    R = random_rotations(n, rng)
     acc = np.einsum("nij,ntj->nti", R, x[..., :3]) * rng.uniform(0.95, 1.05, (n, 1, 1))
     gyro = np.einsum("nij,ntj->nti", R, x[..., 3:])
     acc += rng.normal(0, 0.05, acc.shape) + rng.normal(0, 0.1, (n, 1, 3))
@@ -64,8 +82,9 @@ def augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def fit(tr, va, *, epochs: int, lr: float, batch: int, seed: int, quiet: bool = False):
     """A WatchNet trained on split `tr` (validated on `va`): (model, curves)."""
     C.seed_everything(seed)
-    mean = tr.x.reshape(-1, 6).mean(0)
-    std = tr.x.reshape(-1, 6).std(0) + 1e-3
+    f = gravity_frame_features(tr.x).reshape(-1, len(FEATURES))
+    mean = f.mean(0)
+    std = f.std(0) + 1e-3
     model = build_model(mean, std)
     curves = C.train_loop(model, tr.x, tr.y, va.x, va.y, epochs=epochs, lr=lr, batch=batch, seed=seed,
                           desc="train watch", augment=augment, quiet=quiet)
@@ -103,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     model, curves = fit(tr, va, epochs=epochs, lr=args.lr, batch=args.batch, seed=args.seed, quiet=args.quiet)
     out: Path = args.out
     stem = "posture_watch_tiny" if args.tiny else "posture_watch"
-    meta = {"rate_hz": "20", "window_samples": str(WINDOW_SAMPLES), "input": "acc m/s2 xyz, gyro rad/s xyz"}
+    meta = {"rate_hz": "20", "window_samples": str(WINDOW_SAMPLES), "input": "acc m/s2 xyz, gyro rad/s xyz",
+            "features": ",".join(FEATURES)}
     fp32 = out / f"{stem}_fp32.onnx"
     C.export_onnx(model, x_tr[:2], fp32, input_name="imu", metadata=meta)
     C.quantize(fp32, out / f"{stem}.onnx")
@@ -118,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
                          for split in te.parts()}
     config = {"model": "posture_watch", "created": C.timestamp(), "data": args.data, "seed": args.seed,
               "epochs": epochs, "lr": args.lr, "batch": args.batch, "tiny": args.tiny, "optimizer": "Adam",
-              "architecture": f"BiLSTM({HIDDEN}) -> Linear({MLP}) ReLU Dropout(0.2) -> Linear(4)",
+              "labels": "lying counts as stand (still); fall is fusion.wrist_fall's impact signature",
+              "architecture": f"gravity-frame features {len(FEATURES)} -> BiLSTM({HIDDEN}) -> Linear({MLP}) ReLU Dropout(0.2) -> Linear(4)",
               "window": "6 s at 20 Hz = 120 x 6", "splits": {"train": tr.describe(), "validation": va.describe(),
                                                              "test": te.describe()},
               "curves": {"train_loss": curves.train_loss, "val_loss": curves.val_loss, "val_acc": curves.val_acc}}
