@@ -94,32 +94,17 @@ def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 
     """Simulated wrist IMU windows (6 s at 20 Hz) of stand / walk / jump and lying still after a fall
     (labelled stand: still_not_lying) from drivers/sim: each person wears the watch on a random wrist; the watch's own rate
     (20, 25, 50 or 100 Hz), noise and bias vary by person, and its stream is resampled to 20 Hz."""
-    try:
-        from drivers.sim.imu import Impairments, watch_imu
-    except ImportError as e:
-        raise DataUnavailable(f"the simulator's IMU synthesis is not available ({e})") from None
-    from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES, resample
+    from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES
 
     xs, ys, gs = [], [], []
     for person in people:
-        r = np.random.default_rng([seed, person, 4])
-        motion = simulate(person, seed, seconds_per_posture=seconds_per_posture)
-        imp = Impairments(rate_hz=float(r.choice([20.0, 25.0, 50.0, 100.0])),
-                          acc_noise_m_s2=float(r.uniform(0.01, 0.08)), gyro_noise_rad_s=float(r.uniform(0.002, 0.01)),
-                          acc_bias_m_s2=float(r.uniform(0.0, 0.15)), gyro_bias_rad_s=float(r.uniform(0.0, 0.01)),
-                          jitter_s=float(r.uniform(0.0, 0.003)))
-        stream = watch_imu(motion, str(r.choice(["left", "right"])), imp, watch_id=f"p{person}",
-                           seed=int(seed * 1000 + person))
-        acc = resample(stream.acc_m_s2, stream.rate_hz, WINDOW_RATE_HZ)
-        gyro = resample(stream.gyro_rad_s, stream.rate_hz, WINDOW_RATE_HZ)
-        n = min(len(acc), len(gyro))
-        t20 = stream.t_true_s[0] + np.arange(n) / WINDOW_RATE_HZ
-        k = np.clip(np.round((t20 - motion.t0_s) * motion.rate_hz).astype(int), 0, motion.n - 1)
-        idx = posture_index_per_sample(motion.posture[k], WINDOW_RATE_HZ)
+        acc, gyro, posture, activity = sim_watch_stream(person, seed=seed, seconds_per_posture=seconds_per_posture)
+        n = len(acc)
+        idx = posture_index_per_sample(posture, WINDOW_RATE_HZ)
         # lying still is still (still_not_lying); the falling itself keeps its label, so a window
         # holding a fall and the lying after it is mixed and left out: the network learns how the
         # wrist moves, the fall is fusion.wrist_fall's
-        idx[motion.activity[k] == "lie"] = POSTURES.index("stand")
+        idx[activity == "lie"] = POSTURES.index("stand")
         starts = np.arange(0, n - WINDOW_SAMPLES + 1, max(1, int(round(hop_s * WINDOW_RATE_HZ))))
         labels = window_labels(idx, starts, WINDOW_SAMPLES)
         for s0, lab in zip(starts, labels):
@@ -132,6 +117,32 @@ def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 
         raise DataUnavailable("no simulated IMU windows")
     return Split("sim", np.stack(xs).astype(np.float32), np.array(ys, np.int64), np.array(gs, np.int64),
                  np.full(len(ys), "sim"))
+
+
+def sim_watch_stream(person: int, *, seed: int, seconds_per_posture: float = 60.0):
+    """Simulated person `person`'s whole watch stream at 20 Hz: (acc (n, 3), gyro (n, 3), posture
+    (n,) and activity (n,) names per sample). The watch is on a random wrist at its own rate (20,
+    25, 50 or 100 Hz), noise and bias, resampled to 20 Hz."""
+    try:
+        from drivers.sim.imu import Impairments, watch_imu
+    except ImportError as e:
+        raise DataUnavailable(f"the simulator's IMU synthesis is not available ({e})") from None
+    from fusion.watch_posture import WINDOW_RATE_HZ, resample
+
+    r = np.random.default_rng([seed, person, 4])
+    motion = simulate(person, seed, seconds_per_posture=seconds_per_posture)
+    imp = Impairments(rate_hz=float(r.choice([20.0, 25.0, 50.0, 100.0])),
+                      acc_noise_m_s2=float(r.uniform(0.01, 0.08)), gyro_noise_rad_s=float(r.uniform(0.002, 0.01)),
+                      acc_bias_m_s2=float(r.uniform(0.0, 0.15)), gyro_bias_rad_s=float(r.uniform(0.0, 0.01)),
+                      jitter_s=float(r.uniform(0.0, 0.003)))
+    stream = watch_imu(motion, str(r.choice(["left", "right"])), imp, watch_id=f"p{person}",
+                       seed=int(seed * 1000 + person))
+    acc = resample(stream.acc_m_s2, stream.rate_hz, WINDOW_RATE_HZ)
+    gyro = resample(stream.gyro_rad_s, stream.rate_hz, WINDOW_RATE_HZ)
+    n = min(len(acc), len(gyro))
+    t20 = stream.t_true_s[0] + np.arange(n) / WINDOW_RATE_HZ
+    k = np.clip(np.round((t20 - motion.t0_s) * motion.rate_hz).astype(int), 0, motion.n - 1)
+    return acc[:n], gyro[:n], motion.posture[k], motion.activity[k]
 
 
 SIM_TRAIN_PEOPLE = range(0, 16)
