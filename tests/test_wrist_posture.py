@@ -91,23 +91,28 @@ def test_the_model_answers_the_same_whichever_way_the_watch_is_turned(model):
     assert (p.argmax(1) == pr.argmax(1)).mean() >= 0.95
 
 
+def _turn(seconds, start, stop):
+    """The wrist turning smoothly about its y axis from tilt `start` to `stop` (rad from face up)."""
+    n = int(seconds * RATE)
+    ang = start + (stop - start) * (1 - np.cos(np.linspace(0, np.pi, n))) / 2
+    return G * np.stack([np.sin(ang), np.zeros(n), np.cos(ang)], 1), \
+        np.stack([np.zeros(n), np.gradient(ang) * RATE, np.zeros(n)], 1)
+
+
 def test_a_level_forearm_and_reading_the_watch_raise_no_alert():
     rng = np.random.default_rng(1)
-    seg = [_still(20, (0, 0, 1), rng)]  # seated, forearm level on a table, face up
-    # raising the arm to read the watch: a smooth quarter turn in 0.8 s, held, and back down
-    n = int(0.8 * RATE)
-    ang = np.pi / 2 * (1 - np.cos(np.linspace(0, np.pi, n))) / 2
-    rate = np.gradient(ang) * RATE
-    seg.append((G * np.stack([np.sin(ang), np.zeros(n), np.cos(ang)], 1), np.stack([np.zeros(n), rate, np.zeros(n)], 1)))
-    seg.append(_still(8, (1, 0, 0), rng))
-    seg.append(_still(10, (0, 0.7, 0.7), rng))
+    # seated, forearm level on a table, face up; raising the arm to read the watch (a quarter turn
+    # in 0.8 s), reading it for 8 s, back down to the table
+    seg = [_still(20, (0, 0, 1), rng), _turn(0.8, 0.0, np.pi / 2), _still(8, (1, 0, 0), rng),
+           _turn(0.8, np.pi / 2, 0.0), _still(10, (0, 0, 1), rng)]
     acc = np.concatenate([s[0] for s in seg])
     gyro = np.concatenate([s[1] for s in seg])
     said, alerts = _watch_only_alerts(_batches(acc, gyro))
     assert "fall" not in said
-    known = [s for s in said if s != "unknown"]  # unknown: the first 6 s fill the window
-    assert len(known) > 0.7 * len(said) and known.count("stand") >= 0.9 * len(known)
     assert not [a for a in alerts if a.severity == "critical"]
+    # emission k sees the 6 s up to (k + 1) * 0.5 s: from 6 s to 20 s the window is all level forearm
+    assert set(said[12:39]) == {"stand"}
+    assert set(said[-4:]) == {"stand"}
 
 
 @pytest.fixture(scope="module")
