@@ -69,7 +69,7 @@ def test_still_watches_at_random_orientations_read_stand_never_fall(model):
     u /= np.linalg.norm(u, axis=2, keepdims=True)
     acc = (G * u + rng.normal(0, 0.04, (n, WINDOW_SAMPLES, 3)) + rng.uniform(-0.1, 0.1, (n, 1, 3))).astype(np.float32)
     gyro = rng.normal(0, 0.005, (n, WINDOW_SAMPLES, 3)).astype(np.float32)
-    labels, probs = model.classify(acc, gyro)
+    labels, _ = model.classify(acc, gyro)
     assert "fall" not in labels
     assert labels.count("stand") == n
     # the network alone too: a still wrist is still whatever way it points

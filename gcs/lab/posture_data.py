@@ -92,8 +92,7 @@ def hapt_other(w) -> Split:
 
 def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 60.0, hop_s: float = 1.0) -> Split:
     """Simulated wrist IMU windows (6 s at 20 Hz) of stand / walk / jump and lying still after a fall
-    (labelled stand: still_not_lying) from drivers/sim: each person wears the watch on a random wrist; the watch's own rate
-    (20, 25, 50 or 100 Hz), noise and bias vary by person, and its stream is resampled to 20 Hz."""
+    (labelled stand: still_not_lying) from drivers/sim (sim_watch_stream)."""
     from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES
 
     xs, ys, gs = [], [], []

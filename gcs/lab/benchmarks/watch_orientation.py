@@ -44,7 +44,8 @@ def ideal_still(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
     u /= np.linalg.norm(u, axis=2, keepdims=True)
     acc = 9.80665 * u + rng.uniform(-0.15, 0.15, (n, 1, 3)) \
         + rng.normal(size=(n, WINDOW_SAMPLES, 3)) * rng.uniform(0.01, 0.08, (n, 1, 1))
-    gyro = rng.uniform(-0.01, 0.01, (n, 1, 3)) + rng.normal(size=(n, WINDOW_SAMPLES, 3)) * rng.uniform(0.002, 0.01, (n, 1, 1))
+    gyro = rng.uniform(-0.01, 0.01, (n, 1, 3)) \
+        + rng.normal(size=(n, WINDOW_SAMPLES, 3)) * rng.uniform(0.002, 0.01, (n, 1, 1))
     return acc.astype(np.float32), gyro.astype(np.float32)
 
 

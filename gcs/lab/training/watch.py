@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
     config = {"model": "posture_watch", "created": C.timestamp(), "data": args.data, "seed": args.seed,
               "epochs": epochs, "lr": args.lr, "batch": args.batch, "tiny": args.tiny, "optimizer": "Adam",
               "labels": "lying counts as stand (still); fall is fusion.wrist_fall's impact signature",
-              "architecture": f"gravity-frame features {len(FEATURES)} -> BiLSTM({HIDDEN}) -> Linear({MLP}) ReLU Dropout(0.2) -> Linear(4)",
+              "architecture": f"gravity-frame features {len(FEATURES)} -> BiLSTM({HIDDEN}) -> Linear({MLP}) "
+                              "ReLU Dropout(0.2) -> Linear(4)",
               "window": "6 s at 20 Hz = 120 x 6", "splits": {"train": tr.describe(), "validation": va.describe(),
                                                              "test": te.describe()},
               "curves": {"train_loss": curves.train_loss, "val_loss": curves.val_loss, "val_acc": curves.val_acc}}
