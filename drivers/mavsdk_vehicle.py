@@ -32,6 +32,7 @@ from typing import Any
 
 from drivers.mavlink_transport import Transport, TransportError
 from drivers.tlog import TlogWriter
+from drivers.vehicle_pose import TelemetryGeometry
 from drivers.vehicle import (CommandDenied, CommandTimeout, MissionItem, MissionPlan, MissionProgress,
                              NotConnected, VehicleError)
 from fusion.types import GeoPoint, VehicleState
@@ -185,6 +186,9 @@ class MavsdkVehicle:
         self.camera_requests = CameraRequestFilter()
         self._camera_poll_filter = camera_poll_filter
         self._mission_lock: asyncio.Lock | None = None  # one mission transfer at a time (MAVSDK says BUSY)
+        # The camera's pose per frame comes from this link's own telemetry (drivers/vehicle_pose.py);
+        # the station may replace it with one built from its settings before connecting.
+        self.camera_geometry = TelemetryGeometry()
 
     # ------------------------------------------------------------------ connection
 
@@ -275,7 +279,9 @@ class MavsdkVehicle:
             msgs = self._parser.parse_buffer(data) or []
         except Exception:
             return
+        now = self._clock()
         for msg in msgs:
+            self.camera_geometry.on_message(msg, now)
             t = msg.get_type()
             if t == "HEARTBEAT":
                 if msg.autopilot == 8 or msg.type in (6, 26, 27, 30):  # not a flight controller

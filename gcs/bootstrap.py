@@ -67,6 +67,10 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
                                command_timeout_s=float(v.get("command_timeout_s", 3.0)),
                                clock=station.clock.now,
                                **({"signing_key": v["signing_key"]} if v.get("signing_key") else {}))
+    if hasattr(vehicle, "camera_geometry"):  # frames get their camera pose from this link's telemetry
+        from drivers.vehicle_pose import geometry_from_config
+
+        vehicle.camera_geometry = geometry_from_config(cfg)
     station.resources["vehicle"] = vehicle
     station.add_stage("vehicle", vehicle_stages.stage)
     if status_line:

@@ -15,7 +15,15 @@ DEFAULTS: dict[str, Any] = {
     "zenoh": {"mode": "peer", "connect": [], "listen": [], "tls": {}, "drone_id": "drone1",
               "fetch_profiles": True,
               "acl": {}},  # {watches = [...], stations = [...]}: access control by certificate name (docs/security.md)
-    "video": {"source": "", "width_px": 1280, "height_px": 720, "hfov_deg": 70.0, "fps": 15.0},
+    # latency_s: shutter to decoded picture (camera, encoder, link, decoder); the frame's pose is the
+    # telemetry's at arrival - latency_s (docs/vehicle.md, "The camera's pose")
+    "video": {"source": "", "width_px": 1280, "height_px": 720, "hfov_deg": 70.0, "fps": 15.0, "latency_s": 0.12},
+    # the camera's geometry (docs/vehicle.md): mount "gimbal" (GIMBAL_DEVICE_ATTITUDE_STATUS) or "fixed" (on
+    # the body at mount_pitch_deg/mount_yaw_deg); mount_up_m: camera above the autopilot's position;
+    # calibration: an OpenCV YAML/JSON camera matrix (else CAMERA_INFORMATION); max_gap_s/max_hold_s: how
+    # far telemetry is interpolated across a gap / held past its newest sample before there is no pose
+    "camera": {"mount": "gimbal", "mount_pitch_deg": -90.0, "mount_yaw_deg": 0.0, "mount_up_m": 0.2,
+               "calibration": "", "max_gap_s": 0.5, "max_hold_s": 0.25},
     "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_port": -1, "rate_hz": 20.0,
             "jpeg_quality": 75, "video_width_px": 800, "scene_hz": 1.0},
     "alerts": {"unknown_person_s": 10.0, "watch_offline": True, "fall": True, "dedupe_s": 5.0,

@@ -242,6 +242,9 @@ class SimVehicle:
         self.battery_drain_pct_s = battery_drain_pct_s
         self.wind = wind or Wind()
         self.dt = 1.0 / rate_hz
+        self.attitude_hz = min(50.0, rate_hz)
+        # what CAMERA_INFORMATION reports: the lens and sensor of the picture the world renders
+        self.camera_sensor = (4.406, 6.17, 3.47, 1280, 720)  # focal, sensor w, h (mm), resolution (70 deg hfov)
         self.faults = Faults()
         unknown = set(params or ()) - set(DEFAULT_PARAMS)
         if unknown:
@@ -345,6 +348,12 @@ class SimVehicle:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+    def set_camera(self, width_px: int, height_px: int, hfov_deg: float) -> None:
+        """Report the rendered camera in CAMERA_INFORMATION (a 6.17 mm wide sensor, the lens for hfov)."""
+        sensor_w = 6.17
+        focal = sensor_w / 2 / math.tan(math.radians(hfov_deg) / 2)
+        self.camera_sensor = (focal, sensor_w, sensor_w * height_px / width_px, int(width_px), int(height_px))
 
     def reset(self) -> None:
         """Back on the ground at home, disarmed, no faults, no mission (between tests)."""
@@ -547,13 +556,15 @@ class SimVehicle:
                     int(self.u * 1000), int(self.vn * 100), int(self.ve * 100), int(-self.vu * 100),
                     int((self.yaw % 360) * 100)))
             self._send(ap, ap.mav.local_position_ned_encode(ms, self.n, self.e, -self.u, self.vn, self.ve, -self.vu))
-            r, pi, y = math.radians(self.roll), math.radians(self.pitch), math.radians(_wrap180(self.yaw))
-            self._send(ap, ap.mav.attitude_encode(ms, r, pi, y, 0.0, 0.0, 0.0))
-            self._send(ap, ap.mav.attitude_quaternion_encode(ms, *_euler_to_q(r, pi, y), 0.0, 0.0, 0.0))
             self._send(ap, ap.mav.vfr_hud_encode(math.hypot(self.ve, self.vn), math.hypot(self.ve, self.vn),
                                                  int(self.yaw % 360), 50 if self.armed else 0,
                                                  p.absolute_altitude_m, self.vu))
             self._gimbal_status(ms)
+        if self._due("att", 1.0 / self.attitude_hz):  # PX4's default ATTITUDE(_QUATERNION) stream rate
+            ms = self._boot_ms()
+            r, pi, y = math.radians(self.roll), math.radians(self.pitch), math.radians(_wrap180(self.yaw))
+            self._send(ap, ap.mav.attitude_encode(ms, r, pi, y, 0.0, 0.0, 0.0))
+            self._send(ap, ap.mav.attitude_quaternion_encode(ms, *_euler_to_q(r, pi, y), 0.0, 0.0, 0.0))
         if self._due("slow", 0.5):
             ms = self._boot_ms()
             fix = mavlink.GPS_FIX_TYPE_3D_FIX if gps_ok else mavlink.GPS_FIX_TYPE_NO_FIX
@@ -1186,8 +1197,8 @@ class SimVehicle:
             flags = (mavlink.CAMERA_CAP_FLAGS_CAPTURE_VIDEO | mavlink.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
                      | mavlink.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM)
             self._send(cam, cam.mav.camera_information_encode(
-                ms, list(b"AeroTag".ljust(32, b"\0")), list(b"SimCam".ljust(32, b"\0")), 1, 4.5, 6.17, 4.55,
-                1280, 720, 0, flags, 0, b"", GIMBAL_COMP))
+                ms, list(b"AeroTag".ljust(32, b"\0")), list(b"SimCam".ljust(32, b"\0")), 1, *self.camera_sensor,
+                0, flags, 0, b"", GIMBAL_COMP))
             self._camera_message(mavlink.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION)  # MAVSDK does not ask for it
         elif msg_id == mavlink.MAVLINK_MSG_ID_CAMERA_SETTINGS:
             self._send(cam, cam.mav.camera_settings_encode(ms, mavlink.CAMERA_MODE_IMAGE, 1.0, float("nan")))

@@ -6,14 +6,17 @@
 
 This process is the drone: it runs a Zenoh router listening on the endpoint and publishes the drone
 camera's frames, rendered from the simulated world at the vehicle's true pose and gimbal attitude
-(or the scenario's own drone pose when there is no vehicle), with their camera messages. The
+(or the scenario's own drone pose when there is no vehicle), with their camera messages. Each
+frame goes on the wire `latency_s` after its capture (a real camera's encoder and link: 120 ms by
+default). With a vehicle the camera messages carry no pose, as a real camera's do: the station
+derives it from the vehicle's MAVLink; the true pose goes only with the truth (below). The
 scenario's watches run in a process of their own (`python -m drivers.sim.watch --scenario`), as
 separate devices, connected as Zenoh clients to the router; both processes share world time 0 (a
 Unix time), so the wrists the watches measure are those the camera sees. A station joins with
 `gcs fly --zenoh ENDPOINT` (or any Zenoh session connecting there). For `gcs demo`, everything in one
 process: `ZenohWorld(name, "", session=station_session, watches="thread")` publishes on the station's
 own session (Zenoh delivers a session's puts to its own subscribers). Each frame's ground truth
-(people, boxes, their watches) goes out on `aerotag/sim/<drone_id>/truth` for end-to-end evaluation.
+(the camera's true pose, people, boxes, their watches) goes out on `aerotag/sim/<drone_id>/truth` for end-to-end evaluation.
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +37,7 @@ log = logging.getLogger("drivers.sim.zenoh_world")
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO_ALIASES = {"default": "demo"}
 TRUTH_KEY = "aerotag/sim/{drone_id}/truth"  # per-frame ground truth, JSON (simulation only)
+DEFAULT_LATENCY_S = 0.12  # shutter to the frame on the wire: a real drone camera's encoder and link
 CAMERA_MOUNT_M = 0.2  # the gimbal camera's height above the vehicle's reference point (landed: above ground)
 
 
@@ -48,11 +53,18 @@ def camera_pose_from_vehicle(p: Any, intrinsics: CameraIntrinsics) -> CameraPose
 
 
 def truth_payload(stream_id: int, seq: int, t_capture_s: float, t_world_s: float, truth: Any,
-                  watch_of: dict[str, str | None]) -> bytes:
+                  watch_of: dict[str, str | None], camera: CameraPose | None = None) -> bytes:
     """Ground truth of one published frame (simulation only, for evaluating a station end to end):
-    who is in the picture, where, and which watch they wear."""
+    the camera's true pose, who is in the picture, where, and which watch they wear."""
+    cam = None if camera is None else {k: round(float(getattr(camera, k)), 4) for k in
+                                       ("east_m", "north_m", "up_m", "yaw_deg", "pitch_deg", "roll_deg")}
+    if cam is not None and camera.intrinsics is not None:
+        k = camera.intrinsics
+        cam["intrinsics"] = {"width_px": k.width_px, "height_px": k.height_px, "fx_px": round(k.fx_px, 3),
+                             "fy_px": round(k.fy_px, 3), "cx_px": k.cx_px, "cy_px": k.cy_px}
     return json.dumps({
         "v": 1, "stream_id": stream_id, "seq": seq, "t_capture_s": t_capture_s, "t_world_s": round(t_world_s, 4),
+        "camera": cam,
         "people": [{"person_id": p.person_id, "watch_id": watch_of.get(p.person_id),
                     "box_xyxy": [round(float(v), 1) for v in p.box_xyxy],
                     "ground_en_m": [round(float(v), 3) for v in p.ground_en_m],
@@ -75,7 +87,7 @@ class ZenohWorld:
     def __init__(self, scenario: str, endpoint: str, *, pose_source: Callable[[], Any] | None = None,
                  drone_id: str = "drone1", codec: str = "h264", fps: float = 15.0, width: int = 1280,
                  height: int = 720, watches: str = "process", seed: int | None = None,
-                 session: Any = None, loop: bool = False) -> None:
+                 session: Any = None, loop: bool = False, latency_s: float = DEFAULT_LATENCY_S) -> None:
         from drivers.sim.scenario import load_scenario
         from drivers.sim.world import World
 
@@ -96,6 +108,13 @@ class ZenohWorld:
         self.frames = 0
         self.failed = 0
         self.render_s = 0.0
+        if not 0.0 <= latency_s <= 5.0:
+            raise ValueError(f"capture latency {latency_s:g} s is not between 0 and 5 s")
+        self.latency_s = latency_s
+        # With a vehicle the frames go out without a pose, as a real camera's do: the station derives it
+        # from the vehicle's MAVLink. The true pose goes with the truth, and stays here by frame, for scoring.
+        self.sends_pose = pose_source is None
+        self._true_cameras: OrderedDict[int, CameraPose] = OrderedDict()
         self._session, self._own_session = session, session is None
         self._publisher = None
         self._watch_proc: subprocess.Popen | None = None
@@ -149,35 +168,65 @@ class ZenohWorld:
                 return camera_pose_from_vehicle(p, self.intrinsics)
         return self.world.camera_pose(t_world_s, self.intrinsics)
 
+    @property
+    def hfov_deg(self) -> float:
+        import math
+
+        return math.degrees(2 * math.atan(self.intrinsics.width_px / 2 / self.intrinsics.fx_px))
+
+    def true_camera(self, seq: int) -> CameraPose | None:
+        """The true pose of a frame this world published (recent frames only), for scoring."""
+        return self._true_cameras.get(seq)
+
+    def _publish(self, item: tuple) -> None:
+        t_cap, t_world, image, truth, cam = item
+        seq = self._publisher.seq
+        self._publisher.publish(image, t_capture_s=t_cap, camera=cam if self.sends_pose else None,
+                                gimbal={"pitch_deg": cam.pitch_deg, "yaw_deg": 0.0, "roll_deg": 0.0}
+                                if self.sends_pose else None)
+        self._true_cameras[seq] = cam
+        while len(self._true_cameras) > 256:
+            self._true_cameras.popitem(last=False)
+        self._truth_pub.put(truth_payload(self._publisher.stream_id, seq, t_cap, t_world, truth,
+                                          self._watch_of, cam))
+
     def _camera_loop(self) -> None:
         period = 1.0 / self.fps
         next_t = time.monotonic()
+        in_flight: deque[tuple[float, tuple]] = deque()  # (due, frame): captured, not yet on the wire
         while not self._stop.is_set():
-            t_cap = time.time()
-            t_world = t_cap - self.world_t0
-            if not self.world.loop:
-                t_world = min(t_world, self.world.duration_s)
-            cam = self.camera_pose(t_world)
-            t0 = time.perf_counter()
-            try:
-                image, truth = self.world.render(cam, t_world)
-                seq = self._publisher.seq
-                self._publisher.publish(image, t_capture_s=t_cap, camera=cam,
-                                        gimbal={"pitch_deg": cam.pitch_deg, "yaw_deg": 0.0, "roll_deg": 0.0})
-                self._truth_pub.put(truth_payload(self._publisher.stream_id, seq, t_cap, t_world, truth,
-                                                  self._watch_of))
-            except Exception:
-                self.failed += 1
-                if self.failed == 1:
-                    log.exception("simulated camera frame failed (further failures are counted)")
-            self.render_s += time.perf_counter() - t0
-            self.frames += 1
-            next_t += period
-            delay = next_t - time.monotonic()
+            now = time.monotonic()
+            while in_flight and in_flight[0][0] <= now:
+                try:
+                    self._publish(in_flight.popleft()[1])
+                except Exception:
+                    self.failed += 1
+                    if self.failed == 1:
+                        log.exception("simulated camera frame failed (further failures are counted)")
+            if now >= next_t:
+                t_cap = time.time()
+                t_world = t_cap - self.world_t0
+                if not self.world.loop:
+                    t_world = min(t_world, self.world.duration_s)
+                cam = self.camera_pose(t_world)
+                t0 = time.perf_counter()
+                try:
+                    image, truth = self.world.render(cam, t_world)
+                    in_flight.append((now + self.latency_s, (t_cap, t_world, image, truth, cam)))
+                except Exception:
+                    self.failed += 1
+                    if self.failed == 1:
+                        log.exception("simulated camera frame failed (further failures are counted)")
+                self.render_s += time.perf_counter() - t0
+                self.frames += 1
+                next_t += period
+                if next_t < time.monotonic():
+                    next_t = time.monotonic()  # slower than fps: drop the frames it could not make
+                continue
+            wake = min(next_t, in_flight[0][0]) if in_flight else next_t
+            delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()  # slower than fps: drop the frames it could not make
 
     def stop(self) -> None:
         self._stop.set()

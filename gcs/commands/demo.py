@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "sim: simulated perception from the world's ground truth (for crowds; no CNN)")
     p.add_argument("--fps", type=float, default=None, metavar="FPS",
                    help="simulated camera frame rate (default: config video.fps, 15)")
+    p.add_argument("--latency", type=float, default=0.12, metavar="S",
+                   help="the simulated camera's capture-to-wire latency (default 0.12 s); the station's "
+                        "video.latency_s should match it")
     p.add_argument("--size", default="640x360", metavar="WxH",
                    help="simulated camera resolution (default 640x360: rendering 1280x720 at 15 fps alone "
                         "takes about two CPU cores; the station's detector sees 320x320 either way)")
@@ -96,8 +99,9 @@ async def _main(args: argparse.Namespace) -> int:
         world = ZenohWorld(args.scenario, endpoint, pose_source=sim.true_pose, watches="thread", loop=True,
                            drone_id=cfg["zenoh"].get("drone_id", "drone1"),
                            fps=float(args.fps or vcfg.get("fps", 15.0)),
-                           width=width, height=height).start()
+                           width=width, height=height, latency_s=args.latency).start()
         sim.video_uri = f"zenoh:aerotag/drone/{world.drone_id}/video"
+        sim.set_camera(world.width, world.height, world.hfov_deg)  # its CAMERA_INFORMATION
         cfg["zenoh"]["connect"] = [endpoint]
         cfg["zenoh"]["listen"] = []
         cfg["video"]["source"] = ""
@@ -145,4 +149,15 @@ def summary_line(station, world) -> str:
             f"{truth.get('tags_correct', 0)}/{truth.get('tags_tagged', 0)}"
             f"{f' ({acc:.0%})' if acc is not None else ''}, correct (track, watch) pairs "
             f"{len(truth.get('correct_pairs', []))}, wrong {len(truth.get('wrong_pairs', []))}; first correct tag "
-            f"{'never' if first is None else f'at {first:.1f} s'}")
+            f"{'never' if first is None else f'at {first:.1f} s'}{ground_text(truth, st.get('geometry', {}))}")
+
+
+def ground_text(truth: dict, geometry: dict) -> str:
+    """The people's ground positions through the derived camera pose, against the world's truth."""
+    g = truth.get("ground", {})
+    pose, total = g.get("pose_error_m", {}), g.get("error_m", {})
+    frames = f"; camera pose on {geometry.get('with_pose', 0)} frames, none on {geometry.get('without_pose', 0)}"
+    if not pose.get("n"):
+        return frames
+    return (f"{frames}; people's ground error median {total['median']:.2f} m, p95 {total['p95']:.2f} m "
+            f"(the pose's part: median {pose['median']:.2f} m, p95 {pose['p95']:.2f} m; n {pose['n']})")

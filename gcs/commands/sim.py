@@ -84,6 +84,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="1280x720", metavar="WxH",
                    help="camera resolution on --zenoh (default 1280x720; rendering it at 15 fps takes about two cores)")
     p.add_argument("--fps", type=float, default=15.0, help="camera frame rate on --zenoh (default 15)")
+    p.add_argument("--latency", type=float, default=0.12, metavar="S",
+                   help="the camera's capture-to-wire latency on --zenoh (default 0.12 s)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line every 5 s")
 
@@ -138,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             world = ZenohWorld(args.scenario, args.zenoh, pose_source=sim.true_pose, width=width, height=height,
-                               fps=args.fps).start()
+                               fps=args.fps, latency_s=args.latency).start()
+            sim.set_camera(world.width, world.height, world.hfov_deg)  # its CAMERA_INFORMATION
         except (ValueError, RuntimeError) as e:
             sim.stop()
             print(f"gcs sim: {e}")

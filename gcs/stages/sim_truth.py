@@ -20,13 +20,17 @@ sim_perception_stage
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import threading
 import time
 from collections import OrderedDict
 
+import numpy as np
+
 from fusion.detect import box_iou
+from gcs.perception import with_ground_positions
 
 log = logging.getLogger("gcs.stages.sim_truth")
 
@@ -75,6 +79,12 @@ class TruthScore:
         self.first_correct_s: float | None = None
         self.timeline: list[tuple[float, int, int]] = []  # (t since start, correct, tagged) per tags message
         self.watchers_in_view: set[str] = set()  # watch ids of people ever matched to a track
+        # ground positions of the people in view through the frame's (derived) pose: against where the
+        # same foot pixel lands through the true pose (the pose's error alone), and against the world's
+        # position of the person (adding the foot-point model's error)
+        self.pose_ground_errors_m: list[float] = []
+        self.ground_errors_m: list[float] = []
+        self.frames_without_pose = 0
 
     def add_truth(self, msg: dict, now_s: float) -> None:
         if self.t0 is None:
@@ -86,13 +96,35 @@ class TruthScore:
         for p in msg.get("people", ()):
             self.people_seen.add(p["person_id"])
 
-    def add_tracks(self, seq: int, tracks) -> None:
+    def add_geometry(self, msg: dict, camera) -> None:
+        """Score the frame's camera pose (None: the station had none) on the truth's people."""
+        from fusion.ground import foot_point, pixel_to_ground
+
+        people = [p for p in msg.get("people", ()) if p.get("visible_fraction", 1.0) >= 0.5]
+        true = camera_from_truth(msg.get("camera"))
+        if not people or true is None:
+            return
+        if camera is None or camera.intrinsics is None:
+            self.frames_without_pose += 1
+            return
+        feet = np.array([foot_point(p["box_xyxy"]) for p in people])
+        derived = pixel_to_ground(camera, feet)
+        through_true = pixel_to_ground(true, feet)
+        where = np.array([p["ground_en_m"] for p in people], float)
+        for d, t, w in zip(derived, through_true, where):
+            if np.isfinite(d).all() and np.isfinite(t).all():
+                self.pose_ground_errors_m.append(float(np.hypot(*(d - t))))
+                self.ground_errors_m.append(float(np.hypot(*(d - w))))
+        del self.pose_ground_errors_m[:-20000], self.ground_errors_m[:-20000]
+
+    def add_tracks(self, seq: int, tracks, camera=None) -> None:
         self.tracks_seen.update(t.track_id for t in tracks)
         msg = self.truth.get(int(seq))
         if msg is None:
             self.frames_unmatched += 1
             return
         self.frames_tracked += 1
+        self.add_geometry(msg, camera)
         for tid, person in match_tracks(tracks, msg.get("people", [])).items():
             self.person_of[tid] = person
             self.tracks_matched.add(tid)
@@ -131,7 +163,28 @@ class TruthScore:
                 "accuracy": (self.tag_correct / scored) if scored else None,
                 "correct_pairs": sorted(self.correct_pairs), "wrong_pairs": sorted(self.wrong_pairs),
                 "watches_in_view": sorted(self.watchers_in_view),
-                "first_correct_tag_s": self.first_correct_s}
+                "first_correct_tag_s": self.first_correct_s,
+                "ground": {"pose_error_m": error_summary(self.pose_ground_errors_m),
+                           "error_m": error_summary(self.ground_errors_m),
+                           "frames_without_pose": self.frames_without_pose}}
+
+
+def error_summary(errors: list[float]) -> dict:
+    if not errors:
+        return {"n": 0, "median": None, "p95": None}
+    e = np.asarray(errors)
+    return {"n": int(e.size), "median": round(float(np.median(e)), 3), "p95": round(float(np.percentile(e, 95)), 3)}
+
+
+def camera_from_truth(d: dict | None):
+    """The true CameraPose in a truth message (None for truth without one)."""
+    from fusion.types import CameraIntrinsics, CameraPose
+
+    if not d or "intrinsics" not in d:
+        return None
+    k = d["intrinsics"]
+    return CameraPose(0.0, d["east_m"], d["north_m"], d["up_m"], d["yaw_deg"], d["pitch_deg"], d["roll_deg"],
+                      CameraIntrinsics(k["width_px"], k["height_px"], k["fx_px"], k["fy_px"], k["cx_px"], k["cy_px"]))
 
 
 async def truth_stage(station) -> None:
@@ -165,7 +218,7 @@ async def truth_stage(station) -> None:
                 score.add_truth(msg, now)
                 station.bus.publish("truth", msg)
             for frame, snaps in tracks.drain():
-                score.add_tracks(frame.seq, snaps)
+                score.add_tracks(frame.seq, snaps, frame.camera)
             for batch in tags.drain():
                 score.add_tags(batch, now)
             station.state.stats["truth"] = score.summary()
@@ -193,8 +246,14 @@ async def sim_perception_stage(station) -> None:
             frame = await sub.get()
             t0 = time.monotonic()
             t_world = frame.t_capture_s - world.world_t0
-            truth = await asyncio.to_thread(world.world.truth, frame.camera, t_world)
-            tracks = perception.update(truth)
+            camera = world.true_camera(frame.seq) or frame.camera  # the world's truth is seen by its true camera
+            if camera is None:
+                continue
+            truth = await asyncio.to_thread(world.world.truth, camera, t_world)
+            # the simulated detections are the truth's; their ground positions are the station's own,
+            # from the frame's derived pose, as the real stack's are
+            tracks = with_ground_positions([dataclasses.replace(t, ground_en_m=None)
+                                            for t in perception.update(truth)], frame.camera)
             frames += 1
             stats.update(frames=frames, dropped=sub.dropped, tracks=len(tracks), latency_s=time.monotonic() - t0,
                          fps=frames / max(time.monotonic() - t_start, 1e-9))

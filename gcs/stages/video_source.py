@@ -4,12 +4,13 @@
 drivers.video.open_source reads in a worker thread (drivers.video.aframes); files are paced at their
 own frame rate (realtime) so perception sees a live-like feed. A source that cannot be opened stops
 this stage with the reason in the log and an Alert "video_lost"; the station's supervisor restarts
-it with backoff (a stream that comes back is picked up). Frames carry no camera pose (a plain
-camera does not know it), so tracks get no ground positions.
+it with backoff (a stream that comes back is picked up). A plain camera does not know its pose: each
+frame gets the one derived from the vehicle's telemetry at its capture time (gcs/stages/geometry.py).
 """
 from __future__ import annotations
 
 from fusion.types import Alert
+from gcs.stages.geometry import with_camera_pose
 
 
 async def video_source_stage(station) -> None:
@@ -27,6 +28,7 @@ async def video_source_stage(station) -> None:
         async for frame in aframes(source):
             if station.stopping:
                 break
+            frame = with_camera_pose(station, frame)
             station.state.frame = frame
             station.bus.publish("frame", frame)
             n += 1

@@ -12,6 +12,7 @@ import time
 
 from fusion.types import Alert
 from gcs.stages._zenoh import acquire_session, release_session
+from gcs.stages.geometry import with_camera_pose
 
 STATS_S = 0.5
 
@@ -28,6 +29,7 @@ async def zenoh_video_stage(station) -> None:
         while not station.stopping:
             frame = await asyncio.to_thread(source.read, STATS_S)
             if frame is not None:
+                frame = with_camera_pose(station, frame)
                 station.state.frame = frame
                 station.bus.publish("frame", frame)
             now = time.monotonic()

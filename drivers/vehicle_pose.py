@@ -1,0 +1,225 @@
+"""MAVLink to camera geometry: the vehicle's own telemetry as fusion.camera_pose samples.
+
+`TelemetryGeometry.on_message(msg, arrival_s)` takes each parsed pymavlink message of the vehicle's
+link (the MAVSDK driver's tap hands them over on its reader thread) and feeds a
+`fusion.camera_pose.CameraGeometry`:
+
+- HOME_POSITION: the local frame's origin;
+- GLOBAL_POSITION_INT: position (east, north from home; up = relative_alt, above home);
+- ATTITUDE_QUATERNION (preferred) or ATTITUDE: the body's attitude at the rate it comes;
+- GIMBAL_DEVICE_ATTITUDE_STATUS: the camera's attitude, in the earth or the vehicle frame its flags
+  name (MAVLink's rule for neither flag: YAW_LOCK means earth frame);
+- CAMERA_INFORMATION (lens, sensor, resolution) and CAMERA_FOV_STATUS (the field of view, which
+  follows the zoom): intrinsics, unless a calibration file gave them.
+
+Sample times are the sender's `time_boot_ms` mapped onto the station clock per component (the
+smallest arrival-minus-boot offset seen: the least delayed packet), so a burst of packets that queued
+on the radio keeps its real spacing. A message with values out of range is refused with one log line
+per kind and component every `LOG_EVERY_S` (counted in `refused`), and gives no sample.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from typing import Any
+
+from fusion.camera_pose import (AttitudeSample, CameraGeometry, GeometrySettings, GimbalSample, PositionSample,
+                                geodetic_to_enu, intrinsics_from_sensor, quat_from_euler, quat_normalized)
+from fusion.types import CameraIntrinsics, CameraPose, GeoPoint
+
+log = logging.getLogger("drivers.vehicle_pose")
+
+LOG_EVERY_S = 10.0
+FLAG_YAW_LOCK, FLAG_YAW_IN_VEHICLE_FRAME, FLAG_YAW_IN_EARTH_FRAME = 16, 32, 64
+MAX_ALTITUDE_M = 20000.0
+DRIFT_PER_S = 1e-4  # how fast the clock offset may creep up: well above any crystal's drift
+
+
+class SenderClock:
+    """A sender's clock (a component's time_boot_ms, a camera's capture stamps) onto the station clock:
+    its time plus the smallest arrival-minus-sent seen (the least delayed message), allowed to creep up
+    at DRIFT_PER_S; restarted when the sender's clock jumps back (a reboot, a new stream)."""
+
+    def __init__(self) -> None:
+        self.offset_s: float | None = None
+        self._last_boot_s = 0.0
+        self._last_arrival_s = 0.0
+
+    def station_time(self, boot_s: float, arrival_s: float) -> float:
+        seen = arrival_s - boot_s
+        if self.offset_s is None or boot_s < self._last_boot_s - 1.0:  # first, or the sender rebooted
+            self.offset_s = seen
+        elif seen < self.offset_s:
+            self.offset_s = seen
+        else:
+            self.offset_s += min(seen - self.offset_s, DRIFT_PER_S * max(0.0, arrival_s - self._last_arrival_s))
+        self._last_boot_s, self._last_arrival_s = boot_s, arrival_s
+        return boot_s + self.offset_s
+
+
+class TelemetryGeometry:
+    """Camera geometry from one vehicle's MAVLink. Thread-safe: fed on the link's reader thread, read
+    from the station's video path."""
+
+    def __init__(self, settings: GeometrySettings | None = None, *,
+                 intrinsics: CameraIntrinsics | None = None, clock=None) -> None:
+        self.geometry = CameraGeometry(settings)
+        self.calibrated = intrinsics  # a calibration file's intrinsics win over the camera's word
+        self.geometry.intrinsics = intrinsics
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._boot: dict[tuple[int, int], SenderClock] = {}
+        self._quaternion_seen = False
+        self._camera_info: tuple[float, float, float, int, int] | None = None
+        self.refused: dict[str, int] = {}
+        self._logged: dict[tuple[str, int, int], float] = {}
+        self.counts: dict[str, int] = {}
+        self.gimbal_seen = False
+
+    # ------------------------------------------------------------------ in
+
+    def _refuse(self, msg: Any, why: str, arrival_s: float) -> None:
+        name = msg.get_type()
+        self.refused[name] = self.refused.get(name, 0) + 1
+        key = (name, msg.get_srcSystem(), msg.get_srcComponent())
+        if arrival_s - self._logged.get(key, -math.inf) >= LOG_EVERY_S:
+            self._logged[key] = arrival_s
+            log.warning("telemetry: %s from %d/%d refused (%s); no camera pose from it (%d refused so far)",
+                        name, key[1], key[2], why, self.refused[name])
+
+    def _t(self, msg: Any, arrival_s: float) -> float:
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        clock = self._boot.get(key)
+        if clock is None:
+            clock = self._boot[key] = SenderClock()
+        return clock.station_time(msg.time_boot_ms / 1000.0, arrival_s)
+
+    def on_message(self, msg: Any, arrival_s: float) -> None:
+        handler = _HANDLERS.get(msg.get_type())
+        if handler is None:
+            return
+        with self._lock:
+            try:
+                handler(self, msg, arrival_s)
+            except (AttributeError, TypeError, ValueError, OverflowError) as e:
+                self._refuse(msg, f"unreadable: {e}", arrival_s)
+
+    def _home(self, msg: Any, arrival_s: float) -> None:
+        lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or (lat == 0 and lon == 0):
+            return self._refuse(msg, f"home at {lat:.7f}, {lon:.7f} is not a place", arrival_s)
+        self.geometry.set_origin(GeoPoint(lat, lon, alt))
+
+    def _position(self, msg: Any, arrival_s: float) -> None:
+        lat, lon, rel = msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or (lat == 0 and lon == 0):
+            return self._refuse(msg, f"position {lat:.7f}, {lon:.7f} is not a place (no GPS fix?)", arrival_s)
+        if abs(rel) > MAX_ALTITUDE_M:
+            return self._refuse(msg, f"relative altitude {rel:.0f} m out of range", arrival_s)
+        origin = self.geometry.origin
+        if origin is None:
+            return  # no home yet: the local frame has no origin
+        if abs(lat - origin.latitude_deg) > 1.0 or abs(lon - origin.longitude_deg) > 1.0:
+            return self._refuse(msg, "position more than a degree from home", arrival_s)
+        e, n = geodetic_to_enu(origin, lat, lon)
+        self.geometry.add_position(PositionSample(self._t(msg, arrival_s), e, n, rel))
+        self.counts["position"] = self.counts.get("position", 0) + 1
+
+    def _attitude_q(self, msg: Any, arrival_s: float) -> None:
+        q = quat_normalized((msg.q1, msg.q2, msg.q3, msg.q4))
+        if q is None:
+            return self._refuse(msg, f"not a unit quaternion {(msg.q1, msg.q2, msg.q3, msg.q4)}", arrival_s)
+        self._quaternion_seen = True
+        self.geometry.add_attitude(AttitudeSample(self._t(msg, arrival_s), q))
+        self.counts["attitude"] = self.counts.get("attitude", 0) + 1
+
+    def _attitude(self, msg: Any, arrival_s: float) -> None:
+        if self._quaternion_seen:
+            return  # the same attitude, without Euler angles' rounding and singularity
+        r, p, y = msg.roll, msg.pitch, msg.yaw
+        if not all(math.isfinite(v) and abs(v) <= 2 * math.pi for v in (r, p, y)) or abs(p) > math.pi / 2 + 1e-3:
+            return self._refuse(msg, f"angles out of range (roll {r}, pitch {p}, yaw {y} rad)", arrival_s)
+        self.geometry.add_attitude(AttitudeSample(self._t(msg, arrival_s), quat_from_euler(r, p, y)))
+        self.counts["attitude"] = self.counts.get("attitude", 0) + 1
+
+    def _gimbal(self, msg: Any, arrival_s: float) -> None:
+        if self.geometry.settings.mount is not None:
+            return  # the camera is fixed to the body: a gimbal on the link carries something else
+        flags = msg.flags
+        in_vehicle, in_earth = bool(flags & FLAG_YAW_IN_VEHICLE_FRAME), bool(flags & FLAG_YAW_IN_EARTH_FRAME)
+        if in_vehicle and in_earth:
+            return self._refuse(msg, "flags say both vehicle and earth frame", arrival_s)
+        earth = in_earth or (not in_vehicle and bool(flags & FLAG_YAW_LOCK))
+        q = quat_normalized(msg.q)
+        if q is None:
+            return self._refuse(msg, f"not a unit quaternion {tuple(msg.q)}", arrival_s)
+        self.gimbal_seen = True
+        self.geometry.add_gimbal(GimbalSample(self._t(msg, arrival_s), q, earth))
+        self.counts["gimbal"] = self.counts.get("gimbal", 0) + 1
+
+    def _camera_information(self, msg: Any, arrival_s: float) -> None:
+        info = (msg.focal_length, msg.sensor_size_h, msg.sensor_size_v, msg.resolution_h, msg.resolution_v)
+        k = intrinsics_from_sensor(*info)
+        if k is None:
+            return self._refuse(msg, f"no usable lens/sensor/resolution {info}", arrival_s)
+        self._camera_info = info
+        if self.calibrated is None:
+            self.geometry.intrinsics = k
+
+    def _fov(self, msg: Any, arrival_s: float) -> None:
+        hfov = msg.hfov
+        if not (math.isfinite(hfov) and 1.0 <= hfov <= 179.0):
+            return self._refuse(msg, f"horizontal field of view {hfov} deg out of range", arrival_s)
+        if self.calibrated is None and self.geometry.intrinsics is not None:
+            k = self.geometry.intrinsics
+            self.geometry.intrinsics = CameraIntrinsics.from_hfov(k.width_px, k.height_px, hfov)
+
+    # ------------------------------------------------------------------ out
+
+    def locate(self, t_s: float, *, width_px: int | None = None,
+               height_px: int | None = None) -> tuple[CameraPose | None, str]:
+        """The camera's pose at station time t_s for a video of that size, or (None, why)."""
+        from fusion.camera_pose import scaled_intrinsics
+
+        with self._lock:
+            k = self.geometry.intrinsics
+            if k is not None and width_px and height_px:
+                k = scaled_intrinsics(k, width_px, height_px)
+            if self.geometry.origin is None:
+                return None, "no home position yet"
+            return self.geometry.locate(t_s, intrinsics=k)
+
+    def pose_at(self, t_s: float) -> CameraPose | None:
+        return self.locate(t_s)[0]
+
+
+_HANDLERS = {
+    "HOME_POSITION": TelemetryGeometry._home,
+    "GLOBAL_POSITION_INT": TelemetryGeometry._position,
+    "ATTITUDE_QUATERNION": TelemetryGeometry._attitude_q,
+    "ATTITUDE": TelemetryGeometry._attitude,
+    "GIMBAL_DEVICE_ATTITUDE_STATUS": TelemetryGeometry._gimbal,
+    "CAMERA_INFORMATION": TelemetryGeometry._camera_information,
+    "CAMERA_FOV_STATUS": TelemetryGeometry._fov,
+}
+
+
+def settings_from_config(cfg: dict) -> GeometrySettings:
+    """GeometrySettings from the `camera` section of the station's settings (gcs/config.py)."""
+    c = cfg.get("camera", {})
+    mount = c.get("mount", "gimbal")
+    if mount not in ("gimbal", "fixed"):
+        raise ValueError(f"camera.mount '{mount}' is not one of gimbal, fixed")
+    fixed = (float(c.get("mount_pitch_deg", -90.0)), float(c.get("mount_yaw_deg", 0.0))) if mount == "fixed" else None
+    return GeometrySettings(max_gap_s=float(c.get("max_gap_s", 0.5)), max_hold_s=float(c.get("max_hold_s", 0.25)),
+                            mount=fixed, mount_up_m=float(c.get("mount_up_m", 0.0)))
+
+
+def geometry_from_config(cfg: dict) -> TelemetryGeometry:
+    """The station's TelemetryGeometry: `camera.*` settings, intrinsics from `camera.calibration` if set."""
+    from drivers.calibration import load_calibration
+
+    path = cfg.get("camera", {}).get("calibration", "")
+    intrinsics = load_calibration(path).intrinsics if path else None
+    return TelemetryGeometry(settings_from_config(cfg), intrinsics=intrinsics)
