@@ -73,7 +73,7 @@ class TelemetryGeometry:
         self._quaternion_seen = False
         self._camera_info: tuple[float, float, float, int, int] | None = None
         self.refused: dict[str, int] = {}
-        self._logged: dict[tuple[str, int, int], float] = {}
+        self._logged: dict[tuple[str, int, int, str], float] = {}
         self.counts: dict[str, int] = {}
         self.gimbal_seen = False
 
@@ -82,7 +82,8 @@ class TelemetryGeometry:
     def _refuse(self, msg: Any, why: str, arrival_s: float) -> None:
         name = msg.get_type()
         self.refused[name] = self.refused.get(name, 0) + 1
-        key = (name, msg.get_srcSystem(), msg.get_srcComponent())
+        # one line per kind of fault (its first words), sender and message every LOG_EVERY_S
+        key = (name, msg.get_srcSystem(), msg.get_srcComponent(), " ".join(why.split()[:3]))
         if arrival_s - self._logged.get(key, -math.inf) >= LOG_EVERY_S:
             self._logged[key] = arrival_s
             log.warning("telemetry: %s from %d/%d refused (%s); no camera pose from it (%d refused so far)",

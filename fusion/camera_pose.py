@@ -17,8 +17,9 @@ q_yaw(vehicle heading) * q_gimbal. A camera without a gimbal is fixed to the bod
 q_vehicle * q_mount.
 
 A pose is given only when every stream it needs has samples on both sides of `t` no further apart
-than `max_gap_s`, or a sample within `max_hold_s` of `t` at the ends of a stream: stale telemetry
-gives no pose (and a reason), never an old one passed off as current.
+than `max_gap_s`, or a sample within `max_hold_s` of `t` at the ends of a stream (past the newest,
+extrapolated from the last two): stale telemetry gives no pose (and a reason), never an old one
+passed off as current.
 """
 from __future__ import annotations
 
@@ -67,7 +68,7 @@ def quat_normalized(q) -> Quat | None:
 
 
 def slerp(q0: Quat, q1: Quat, f: float) -> Quat:
-    """The rotation a fraction f of the way from q0 to q1 along the shorter arc."""
+    """The rotation a fraction f of the way from q0 to q1 along the shorter arc (f > 1 goes on along it)."""
     a, b = np.asarray(q0, float), np.asarray(q1, float)
     dot = float(a @ b)
     if dot < 0.0:  # q and -q are the same rotation: take the short way
@@ -205,8 +206,9 @@ class SampleBuffer:
         return self._v[-1] if self._v else None
 
     def bracket(self, t_s: float, *, max_gap_s: float, max_hold_s: float):
-        """(a, b, f) with a, b the samples around t and f its fraction between them (a is b at the
-        ends, within max_hold_s), or a string saying why not."""
+        """(a, b, f) with a, b the samples around t and f its fraction between them, or a string
+        saying why not. Within max_hold_s past the newest sample, a and b are the last two and f > 1
+        (extrapolation at their rate); before the oldest, a is b."""
         if not self._t:
             return "no samples"
         i = bisect.bisect_right(self._t, t_s)
@@ -215,9 +217,12 @@ class SampleBuffer:
                 return self._v[0], self._v[0], 0.0
             return f"{self._t[0] - t_s:.2f} s before the first sample"
         if i == len(self._t):
-            if t_s - self._t[-1] <= max_hold_s:
-                return self._v[-1], self._v[-1], 0.0
-            return f"stale ({t_s - self._t[-1]:.2f} s since the last sample)"
+            if t_s - self._t[-1] > max_hold_s:
+                return f"stale ({t_s - self._t[-1]:.2f} s since the last sample)"
+            if len(self._t) >= 2 and 0 < self._t[-1] - self._t[-2] <= max_gap_s:
+                # past the newest sample: go on as the last two did (f > 1 extrapolates)
+                return self._v[-2], self._v[-1], (t_s - self._t[-2]) / (self._t[-1] - self._t[-2])
+            return self._v[-1], self._v[-1], 0.0
         t0, t1 = self._t[i - 1], self._t[i]
         if t1 - t0 > max_gap_s:
             return f"a {t1 - t0:.2f} s gap in the samples"
