@@ -224,3 +224,75 @@ def geometry_from_config(cfg: dict) -> TelemetryGeometry:
     path = cfg.get("camera", {}).get("calibration", "")
     intrinsics = load_calibration(path).intrinsics if path else None
     return TelemetryGeometry(settings_from_config(cfg), intrinsics=intrinsics)
+
+
+class MavlinkPoseListener:
+    """The vehicle's camera geometry from a MAVLink connection of its own (a companion computer on a
+    MAVLink router's port): no MAVSDK, only listening, plus what a listener must send to be heard -
+    a heartbeat a second (an onboard computer's) and, until the camera has answered,
+    REQUEST_MESSAGE(CAMERA_INFORMATION) every 2 s."""
+
+    def __init__(self, url: str, geometry: TelemetryGeometry | None = None, *, clock=None,
+                 system_id: int = 1, component_id: int = 191) -> None:
+        import time
+
+        from drivers.mavlink_transport import Transport
+
+        self.geometry = geometry or TelemetryGeometry()
+        self._clock = clock or time.monotonic
+        self.transport = Transport(url, self._on_bytes)  # TransportError for a bad URL
+        self._sysid, self._compid = system_id, component_id
+        self._parser = self._mav = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.messages = 0
+
+    def start(self) -> "MavlinkPoseListener":
+        import os
+
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._mav = mavlink.MAVLink(None, srcSystem=self._sysid, srcComponent=self._compid)
+        self.transport.open()
+        self._thread = threading.Thread(target=self._announce, name="pose-listener", daemon=True)
+        self._thread.start()
+        return self
+
+    def _on_bytes(self, data: bytes) -> None:  # the transport's reader thread
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:
+            return
+        now = self._clock()
+        for m in msgs:
+            if m.get_type() != "BAD_DATA":
+                self.messages += 1
+                self.geometry.on_message(m, now)
+
+    def _announce(self) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        n = 0
+        while not self._stop.is_set():
+            self.transport.send(self._mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE).pack(self._mav))
+            if self.geometry.geometry.intrinsics is None and n % 2 == 0:
+                self.transport.send(self._mav.command_long_encode(
+                    0, mavlink.MAV_COMP_ID_CAMERA, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                    mavlink.MAVLINK_MSG_ID_CAMERA_INFORMATION,
+                    0, 0, 0, 0, 0, 0).pack(self._mav))
+            n += 1
+            self._stop.wait(1.0)
+
+    def locate(self, t_s: float, **kw) -> tuple[CameraPose | None, str]:
+        return self.geometry.locate(t_s, **kw)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self.transport.close()

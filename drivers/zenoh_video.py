@@ -483,11 +483,13 @@ class _Gap:
 def relay(url: str, session: Any, drone_id: str = "drone1", *, codec: str = "h264", width: int | None = None,
           height: int | None = None, fps: float | None = None, duration_s: float | None = None,
           stop: threading.Event | None = None, on_frame: Callable[[int], None] | None = None,
-          **publisher_kw: Any) -> int:
+          pose: Any = None, latency_s: float = 0.12, **publisher_kw: Any) -> int:
     """Republish a camera's stream (RTSP/UDP/HTTP URL, or a file, looped in real time) over Zenoh, as a
     drone's companion computer would. The stream is read through drivers.video (FFmpeg, low-latency
     options, reconnect with back-off); frames are stamped with the wall clock when read and scaled to
-    width x height (default: the stream's own size). Returns the frames published."""
+    width x height (default: the stream's own size). With `pose` (a drivers.vehicle_pose
+    MavlinkPoseListener on the vehicle's MAVLink) each frame's camera message carries the camera's pose
+    at its capture time, read time minus `latency_s`. Returns the frames published."""
     from drivers.video import open_source
 
     stop = stop or threading.Event()
@@ -507,7 +509,10 @@ def relay(url: str, session: Any, drone_id: str = "drone1", *, codec: str = "h26
                                            fps=fps or 25.0, **publisher_kw)
                 log.info("relaying %s as %s %dx%d on %s", url, codec, w, h,
                          vp.VIDEO_KEY.format(drone_id=drone_id))
-            publisher.publish(frame.image, t_capture_s=t_read, camera=frame.camera)
+            camera = frame.camera
+            if camera is None and pose is not None:
+                camera, _ = pose.locate(frame.arrival_s - latency_s, width_px=w, height_px=h)
+            publisher.publish(frame.image, t_capture_s=t_read, camera=camera)
             sent += 1
             if on_frame is not None:
                 on_frame(sent)

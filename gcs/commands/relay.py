@@ -3,7 +3,9 @@
 It reads the camera (RTSP, UDP, HTTP or a video file looped in real time) and publishes each frame on
 `aerotag/drone/<drone_id>/video` with its camera message, JPEG or H.264 (docs/protocol.md). It
 listens on the Zenoh endpoint (the station connects with `gcs fly --zenoh ENDPOINT`), or connects to
-one with `--connect`. Loopback only unless you name another address.
+one with `--connect`. Loopback only unless you name another address. With `--mavlink URL` (the
+vehicle's MAVLink, e.g. a MAVLink router's UDP port) each frame's camera message carries the camera's
+pose at its capture time, from the vehicle's position, attitude and gimbal (drivers/vehicle_pose.py).
 """
 from __future__ import annotations
 
@@ -26,6 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=int, default=2_500_000, help="H.264 bits/s (default 2500000)")
     p.add_argument("--quality", type=int, default=80, help="JPEG quality 1-100 (default 80)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--mavlink", default="", metavar="URL",
+                   help="the vehicle's MAVLink (udpin://0.0.0.0:14550, udpout://…, tcpout://…, serial://…): "
+                        "attach the camera pose it gives to each frame")
+    p.add_argument("--latency", type=float, default=0.12, metavar="S",
+                   help="the camera's shutter-to-read latency, for the pose's time (default 0.12 s)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,13 +47,23 @@ def run(args: argparse.Namespace) -> int:
     except ZenohConfigError as e:
         print(f"gcs relay: {e}", file=sys.stderr)
         return 2
+    listener = None
     try:
+        if args.mavlink:
+            from drivers.vehicle_pose import MavlinkPoseListener, geometry_from_config
+
+            if not 0.0 <= args.latency <= 5.0:
+                raise ValueError(f"--latency must be between 0 and 5 s, got {args.latency:g}")
+            listener = MavlinkPoseListener(args.mavlink, geometry_from_config(args.cfg)).start()
         n = relay(args.rtsp, session, args.drone_id, codec=args.codec, width=args.width, height=args.height,
-                  fps=args.fps, duration_s=args.duration, bitrate_bps=args.bitrate, jpeg_quality=args.quality)
-    except (VideoError, FileNotFoundError, ValueError) as e:
+                  fps=args.fps, duration_s=args.duration, bitrate_bps=args.bitrate, jpeg_quality=args.quality,
+                  pose=listener, latency_s=args.latency)
+    except (VideoError, FileNotFoundError, ValueError) as e:  # TransportError is a ValueError
         print(f"gcs relay: {e}", file=sys.stderr)
         return 2
     finally:
+        if listener is not None:
+            listener.close()
         session.close()
     print(f"relayed {n} frames", file=sys.stderr)
     return 0
