@@ -146,6 +146,10 @@ async def fusion_stage(station) -> None:
                 batch = []
             for frame, snaps in tracks.drain():
                 engine.add_tracks(float(frame.t_capture_s), snaps, getattr(frame, "arrival_s", None))
+                cues = "postures and ground motion" if frame.camera is not None else "postures only (no camera geometry)"
+                if station.state.stats.setdefault("fusion", {}).get("cues") != cues:
+                    log.info("fusion: %s", cues)
+                    station.state.stats["fusion"]["cues"] = cues
             for b in imu.drain():
                 engine.add_imu(b)
             for est in batch:

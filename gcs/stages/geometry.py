@@ -17,32 +17,40 @@ import dataclasses
 import logging
 import math
 
+import numpy as np
+
 from fusion.types import Frame
 
 log = logging.getLogger("gcs.stages.geometry")
 DEFAULT_LATENCY_S = 0.12
 
 
-def video_latency_s(station) -> float:
+def video_latency_s(station) -> tuple[float, bool]:
+    """(latency, estimate it): `video.latency_s` seconds, or "auto" (start at the default, then the
+    estimate from image motion against telemetry, fusion/ego_motion.py)."""
     v = station.cfg.get("video", {}).get("latency_s", DEFAULT_LATENCY_S)
+    if v == "auto":
+        return DEFAULT_LATENCY_S, True
     try:
         v = float(v)
     except (TypeError, ValueError):
-        raise ValueError(f"video.latency_s must be seconds (a number), got {v!r}") from None
+        raise ValueError(f"video.latency_s must be seconds or \"auto\", got {v!r}") from None
     if not 0.0 <= v <= 5.0:
         raise ValueError(f"video.latency_s must be between 0 and 5 s, got {v:g}")
-    return v
+    return v, False
 
 
 class FramePoser:
     """Per station: the video's latency, its capture clock, and how many frames got a pose."""
 
-    def __init__(self, latency_s: float) -> None:
+    def __init__(self, latency_s: float, *, estimate: bool = False) -> None:
         from drivers.vehicle_pose import SenderClock
 
         self.latency_s = latency_s
+        self.estimating = estimate
         self.capture_clock = SenderClock()
-        self.stats = {"with_pose": 0, "without_pose": 0, "from_frame": 0, "reason": "", "latency_s": latency_s}
+        self.stats = {"with_pose": 0, "without_pose": 0, "from_frame": 0, "reason": "", "latency_s": latency_s,
+                      "latency_estimated": False}
 
     def capture_time(self, frame: Frame) -> float:
         """The frame's capture time on the station clock."""
@@ -73,6 +81,81 @@ class FramePoser:
 def with_camera_pose(station, frame: Frame) -> Frame:
     poser = station.resources.get("frame_poser")
     if poser is None:
-        poser = station.resources["frame_poser"] = FramePoser(video_latency_s(station))
+        latency, estimate = video_latency_s(station)
+        poser = station.resources["frame_poser"] = FramePoser(latency, estimate=estimate)
         station.state.stats["geometry"] = poser.stats
     return poser.pose(getattr(station.resources.get("vehicle"), "camera_geometry", None), frame)
+
+
+class FrameMotion:
+    """The camera's motion between two processed frames, for the tracker: from the two camera poses when
+    both frames have one, else from the pictures (fusion.ego_motion.image_motion), so tracks survive a
+    pan even with no camera geometry at all. With `video.latency_s = "auto"` it also feeds the latency
+    estimator and, once the estimate is settled, sets the latency the frames' poses are taken at."""
+
+    SETTLE_PAIRS = 40
+    SETTLE_SPREAD_S = 0.03
+
+    def __init__(self, station) -> None:
+        self.station = station
+        self.prev: Frame | None = None
+        self.estimator = None
+        self._pending: list[tuple] = []
+        self.source = "none"  # where the last motion came from: pose, image or none
+
+    def between(self, frame: Frame, boxes=()) -> "np.ndarray | None":
+        from fusion.ego_motion import image_motion
+        from gcs.perception import ego_motion_from_poses
+
+        prev, self.prev = self.prev, frame
+        if prev is None or prev.image.shape != frame.image.shape:
+            self.source = "none"
+            return None
+        h = ego_motion_from_poses(prev.camera, frame.camera)
+        poser = self.station.resources.get("frame_poser")
+        estimating = poser is not None and poser.estimating and prev.camera is not None and frame.camera is not None
+        if h is not None and not estimating:
+            self.source = "pose"
+            return h
+        seen = image_motion(prev.image, frame.image, exclude_boxes=boxes)
+        if estimating and seen is not None:
+            self._estimate(poser, prev, frame, seen)
+        if h is not None:
+            self.source = "pose"
+            return h
+        if seen is not None and _still(seen, frame.image.shape):
+            seen = None  # a camera that does not move (a mast, a tripod): no motion to hand on
+        self.source = "image" if seen is not None else "none"
+        return seen
+
+    def _estimate(self, poser: FramePoser, prev: Frame, frame: Frame, seen) -> None:
+        from fusion.ego_motion import LatencyEstimator
+
+        geometry = getattr(self.station.resources.get("vehicle"), "camera_geometry", None)
+        if geometry is None:
+            return
+        hgt, wid = frame.image.shape[:2]
+        if self.estimator is None:
+            self.estimator = LatencyEstimator(lambda t: geometry.locate(t, width_px=wid, height_px=hgt)[0])
+        # a pair is scored once the telemetry after it is in (the slowest stream comes at 10 Hz)
+        self._pending.append((poser.capture_time(prev) + poser.latency_s, poser.capture_time(frame) + poser.latency_s,
+                              seen, wid, hgt))
+        now = frame.arrival_s
+        while self._pending and self._pending[0][1] < now - 0.6:
+            self.estimator.add(*self._pending.pop(0))
+        est = self.estimator.estimate()
+        if est is not None and est.pairs >= self.SETTLE_PAIRS and est.spread_s <= self.SETTLE_SPREAD_S:
+            poser.latency_s = max(0.0, est.latency_s)
+            poser.estimating = False
+            poser.stats.update(latency_s=round(poser.latency_s, 3), latency_estimated=True,
+                               latency_spread_s=round(est.spread_s, 3), latency_pairs=est.pairs)
+            log.info("video latency estimated at %.3f s (+-%.3f s, %d frame pairs): frames' poses use it",
+                     poser.latency_s, est.spread_s, est.pairs)
+
+
+def _still(h, shape, px: float = 0.5) -> bool:
+    from fusion.ground import apply_homography
+
+    hgt, wid = shape[:2]
+    pts = np.array([[wid * x, hgt * y] for x in (0.2, 0.5, 0.8) for y in (0.2, 0.5, 0.8)])
+    return float(np.max(np.linalg.norm(apply_homography(h, pts) - pts, axis=1))) < px

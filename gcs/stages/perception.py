@@ -4,8 +4,9 @@ a review can re-run a tracker on a mission without the detector).
 
 Inference runs in a worker thread (the stack itself spreads over the cores), so the event loop keeps
 serving telemetry and watches; while it works, newer frames replace older ones in the queue of one,
-so the stage always processes the newest frame and never builds a backlog. When frames carry
-camera poses, the camera's motion since the last processed frame is handed to the tracker, and
+so the stage always processes the newest frame and never builds a backlog. The camera's motion since
+the last processed frame is handed to the tracker (from the frames' camera poses, or from the
+pictures' background when there are none: gcs/stages/geometry.FrameMotion), and with camera poses
 each track gets its ground position (`TrackSnapshot.ground_en_m`, the box's foot point projected). The live Perception is
 left in `station.resources["perception"]` (the posture stage reads track histories from its
 tracker) and per-frame stats in `station.state.stats["perception"]`.
@@ -15,8 +16,8 @@ from __future__ import annotations
 import asyncio
 import time
 
-from gcs.perception import (Perception, PerceptionConfig, ego_motion_from_poses,
-                            with_ground_positions)
+from gcs.perception import Perception, PerceptionConfig, with_ground_positions
+from gcs.stages.geometry import FrameMotion
 
 
 async def perception_stage(station) -> None:
@@ -27,17 +28,17 @@ async def perception_stage(station) -> None:
     stats = station.state.stats.setdefault("perception", {})
     frames = 0
     t_start = time.monotonic()
-    prev_camera = None
+    motion = FrameMotion(station)
     try:
         while not station.stopping:
             frame = await sub.get()
             t0 = time.monotonic()
             # the drone moves: tracks are carried by the ground's image motion since the last
-            # processed frame (known from the camera poses) before they are matched
-            ego = ego_motion_from_poses(prev_camera, frame.camera)
+            # processed frame (from the camera poses, or the pictures without them) before they are matched
+            ego = await asyncio.to_thread(motion.between, frame, [t.box_xyxy for t in station.state.tracks])
+            stats["ego_motion"] = motion.source
             dets, tracks = await asyncio.to_thread(_step, perception, frame.image, ego)
             tracks = with_ground_positions(tracks, frame.camera)
-            prev_camera = frame.camera
             frames += 1
             stats.update(frames=frames, dropped=sub.dropped, tracks=len(tracks),
                          latency_s=time.monotonic() - t0,

@@ -98,6 +98,8 @@ class ViewStateBuilder:
         hud = f"{clock}  {v.flight_mode}{'  ARMED' if v.armed else ''}  alt {v.relative_altitude_m:.1f} m"
         if frame is not None:
             hud += f"  frame {frame.seq}"
+            if camera is None:  # said on the picture: no ground positions, fusion on postures alone
+                hud += "  NO CAMERA GEOMETRY (postures only)"
         overlay_key = tuple((r.key, r.state, r.watch_id, round(r.confidence, 2), r.posture, r.box_xyxy, r.name)
                             for r in rows if r.box_xyxy is not None)
         return ViewState(now_s=now_s, wall_offset_s=wall_offset_s, vehicle=v, frame=frame, rows=rows,
