@@ -32,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "sim: simulated perception from the world's ground truth (for crowds; no CNN)")
     p.add_argument("--fps", type=float, default=None, metavar="FPS",
                    help="simulated camera frame rate (default: config video.fps, 15)")
+    p.add_argument("--camera-pose", choices=("derived", "true"), default="derived",
+                   help="derived (default): the station derives each frame's pose from the vehicle's MAVLink, "
+                        "as in the field; true: the world hands its true pose with each frame (a baseline "
+                        "for benchmarks only)")
     p.add_argument("--latency", type=float, default=0.12, metavar="S",
                    help="the simulated camera's capture-to-wire latency (default 0.12 s); the station's "
                         "video.latency_s should match it")
@@ -99,7 +103,9 @@ async def _main(args: argparse.Namespace) -> int:
         world = ZenohWorld(args.scenario, endpoint, pose_source=sim.true_pose, watches="thread", loop=True,
                            drone_id=cfg["zenoh"].get("drone_id", "drone1"),
                            fps=float(args.fps or vcfg.get("fps", 15.0)),
-                           width=width, height=height, latency_s=args.latency).start()
+                           width=width, height=height, latency_s=args.latency)
+        world.sends_pose = args.camera_pose == "true"
+        world.start()
         sim.video_uri = f"zenoh:aerotag/drone/{world.drone_id}/video"
         sim.set_camera(world.width, world.height, world.hfov_deg)  # its CAMERA_INFORMATION
         cfg["zenoh"]["connect"] = [endpoint]

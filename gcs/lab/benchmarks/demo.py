@@ -10,6 +10,8 @@ Runs `gcs demo --headless --duration D` (the real command, in this process) once
   tag accuracy    correct / tagged over the run and per 10 s window (a "tagged" tag whose watch is the
                   one the person under the track wears; scored by gcs/stages/sim_truth.py)
   first correct   seconds from the first truth frame to the first correct tag
+  ground m        the people's ground positions (their truth boxes' foot points through the frame's
+                  camera pose) against the world's: median / p95 (gcs/stages/sim_truth.py)
   CPU             process CPU seconds per wall second (cores used), and the load average
 
 Everything (world rendering + H.264, Zenoh, the station) runs in one process, as the demo does, so
@@ -28,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=90.0, help="seconds per run (default 90)")
     p.add_argument("--mode", action="append", choices=("real", "sim"), default=None,
                    help="perception mode (repeatable; default: real and sim)")
+    p.add_argument("--pose", action="append", choices=("derived", "true"), default=None,
+                   help="camera pose of the frames (repeatable; default: derived, the station's own from "
+                        "MAVLink; true: the world's, as a baseline)")
     p.add_argument("--scenario", default="demo")
     p.add_argument("--size", default="640x360", help="camera resolution (gcs demo --size)")
     p.add_argument("--window", type=float, default=10.0, help="accuracy window, seconds (default 10)")
@@ -35,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="also write the JSON to this file")
 
 
-def _one(cfg_args: list[str], mode: str, args: argparse.Namespace) -> dict:
+def _one(cfg_args: list[str], mode: str, args: argparse.Namespace, pose: str = "derived") -> dict:
     import gcs.bootstrap
     from gcs import cli
 
@@ -65,7 +70,8 @@ def _one(cfg_args: list[str], mode: str, args: argparse.Namespace) -> dict:
     w0, c0 = time.monotonic(), time.process_time()
     try:
         rc = cli.main(cfg_args + ["demo", "--headless", "--duration", str(args.duration), "--scenario",
-                                  args.scenario, "--perception", mode, "--size", args.size])
+                                  args.scenario, "--perception", mode, "--size", args.size,
+                                  "--camera-pose", pose])
     finally:
         gcs.bootstrap.bootstrap = real
         stop.set()
@@ -86,7 +92,10 @@ def _one(cfg_args: list[str], mode: str, args: argparse.Namespace) -> dict:
             windows.append({"t0_s": k, "correct": c, "tagged": n, "accuracy": (c / n) if n else None})
             k += args.window
     perc = stats.get("perception", {})
-    return {"mode": mode, "rc": rc, "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+    ground = truth.get("ground", {})
+    return {"mode": mode, "pose": pose, "rc": rc,
+            "ground_error_m": ground.get("error_m"), "ground_pose_error_m": ground.get("pose_error_m"),
+            "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
             "cores_used": round(cpu / max(wall, 1e-9), 2), "load_avg_1m": round(os.getloadavg()[0], 2),
             "video_fps_median": round(sorted(video)[len(video) // 2], 2) if video else 0.0,
             "perception_fps": round(float(perc.get("fps", 0.0)), 2), "perception_frames": perc.get("frames", 0),
@@ -105,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     # the top-level `gcs --set KEY=VALUE` settings go on to each demo run
     cfg_args = [x for kv in (getattr(args, "set", None) or []) for x in ("--set", kv)]
     modes = args.mode or ["real", "sim"]
-    results = [_one(cfg_args, m, args) for m in modes]
+    results = [_one(cfg_args, m, args, pose) for m in modes for pose in (args.pose or ["derived"])]
     doc = {"bench": "demo", "duration_s": args.duration, "scenario": args.scenario, "size": args.size,
            "cpus": os.cpu_count(), "runs": results}
     if args.out:
@@ -115,16 +124,18 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(doc))
         return 0 if all(r["rc"] == 0 for r in results) else 1
     print(f"gcs bench demo: {args.scenario}, {args.duration:g} s per run, camera {args.size}, {os.cpu_count()} CPUs")
-    hdr = (f"{'mode':<5} {'video fps':>9} {'perc fps':>8} {'tracks':>7} {'matched':>7} {'tags ok/all':>11} "
-           f"{'acc':>5} {'pairs ok/bad':>12} {'1st ok s':>8} {'cores':>5} {'load':>5}")
+    hdr = (f"{'mode':<5} {'pose':<7} {'video fps':>9} {'perc fps':>8} {'tracks':>7} {'matched':>7} {'tags ok/all':>11} "
+           f"{'acc':>5} {'pairs ok/bad':>12} {'1st ok s':>8} {'cores':>5} {'load':>5} {'ground m med/p95':>16}")
     print(hdr)
     for r in results:
         acc = "-" if r["accuracy"] is None else f"{r['accuracy']:.0%}"
         first = "never" if r["first_correct_tag_s"] is None else f"{r['first_correct_tag_s']:.1f}"
-        print(f"{r['mode']:<5} {r['video_fps_median']:>9.1f} {r['perception_fps']:>8.1f} {r['tracks']:>7} "
+        g = r["ground_error_m"] or {}
+        gtxt = f"{g['median']:.2f}/{g['p95']:.2f}" if g.get("n") else "-"
+        print(f"{r['mode']:<5} {r['pose']:<7} {r['video_fps_median']:>9.1f} {r['perception_fps']:>8.1f} {r['tracks']:>7} "
               f"{r['tracks_matched']:>7} {str(r['tags_correct']) + '/' + str(r['tags_tagged']):>11} {acc:>5} "
               f"{str(r['correct_pairs']) + '/' + str(r['wrong_pairs']):>12} {first:>8} {r['cores_used']:>5.2f} "
-              f"{r['load_avg_1m']:>5.1f}")
+              f"{r['load_avg_1m']:>5.1f} {gtxt:>16}")
         line = " ".join("-" if w["accuracy"] is None else f"{w['accuracy']:.0%}" for w in r["accuracy_windows"])
         print(f"      accuracy per {args.window:g} s: {line or 'no tags'}")
     return 0 if all(r["rc"] == 0 for r in results) else 1
