@@ -213,7 +213,7 @@ def settings_from_config(cfg: dict) -> GeometrySettings:
     if mount not in ("gimbal", "fixed"):
         raise ValueError(f"camera.mount '{mount}' is not one of gimbal, fixed")
     fixed = (float(c.get("mount_pitch_deg", -90.0)), float(c.get("mount_yaw_deg", 0.0))) if mount == "fixed" else None
-    return GeometrySettings(max_gap_s=float(c.get("max_gap_s", 0.5)), max_hold_s=float(c.get("max_hold_s", 0.25)),
+    return GeometrySettings(max_gap_s=float(c.get("max_gap_s", 1.0)), max_hold_s=float(c.get("max_hold_s", 0.25)),
                             mount=fixed, mount_up_m=float(c.get("mount_up_m", 0.0)))
 
 

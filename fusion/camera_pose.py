@@ -219,7 +219,7 @@ class SampleBuffer:
         if i == len(self._t):
             if t_s - self._t[-1] > max_hold_s:
                 return f"stale ({t_s - self._t[-1]:.2f} s since the last sample)"
-            if len(self._t) >= 2 and 0 < self._t[-1] - self._t[-2] <= max_gap_s:
+            if len(self._t) >= 2 and 0 < self._t[-1] - self._t[-2] <= max_hold_s:
                 # past the newest sample: go on as the last two did (f > 1 extrapolates)
                 return self._v[-2], self._v[-1], (t_s - self._t[-2]) / (self._t[-1] - self._t[-2])
             return self._v[-1], self._v[-1], 0.0
@@ -238,7 +238,7 @@ class GeometrySettings:
     camera's fixed (pitch, yaw) degrees on the body when there is no gimbal, None = a gimbal is
     needed; mount_up_m: the camera's height above the vehicle's reported position."""
 
-    max_gap_s: float = 0.5
+    max_gap_s: float = 1.0
     max_hold_s: float = 0.25
     mount: tuple[float, float] | None = None
     mount_up_m: float = 0.0

@@ -23,7 +23,7 @@ DEFAULTS: dict[str, Any] = {
     # calibration: an OpenCV YAML/JSON camera matrix (else CAMERA_INFORMATION); max_gap_s/max_hold_s: how
     # far telemetry is interpolated across a gap / held past its newest sample before there is no pose
     "camera": {"mount": "gimbal", "mount_pitch_deg": -90.0, "mount_yaw_deg": 0.0, "mount_up_m": 0.2,
-               "calibration": "", "max_gap_s": 0.5, "max_hold_s": 0.25},
+               "calibration": "", "max_gap_s": 1.0, "max_hold_s": 0.25},
     "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_port": -1, "rate_hz": 20.0,
             "jpeg_quality": 75, "video_width_px": 800, "scene_hz": 1.0},
     "alerts": {"unknown_person_s": 10.0, "watch_offline": True, "fall": True, "dedupe_s": 5.0,

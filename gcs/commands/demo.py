@@ -162,7 +162,8 @@ def ground_text(truth: dict, geometry: dict) -> str:
     """The people's ground positions through the derived camera pose, against the world's truth."""
     g = truth.get("ground", {})
     pose, total = g.get("pose_error_m", {}), g.get("error_m", {})
-    frames = f"; camera pose on {geometry.get('with_pose', 0)} frames, none on {geometry.get('without_pose', 0)}"
+    frames = (f"; camera pose derived on {geometry.get('with_pose', 0)} frames, with the frame on "
+              f"{geometry.get('from_frame', 0)}, none on {geometry.get('without_pose', 0)}")
     if not pose.get("n"):
         return frames
     return (f"{frames}; people's ground error median {total['median']:.2f} m, p95 {total['p95']:.2f} m "
