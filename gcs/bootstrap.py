@@ -86,9 +86,10 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
         zenoh = bool(cfg.get("zenoh", {}).get("connect") or cfg.get("zenoh", {}).get("listen"))
     video_path = bool(cfg.get("video", {}).get("source"))
     if video_path:
-        from gcs.stages.video_source import video_source_stage
+        from gcs.stages.video_source import DISCOVER, discovered_video_stage, video_source_stage
 
-        station.add_stage("video_source", video_source_stage)
+        station.add_stage("video_source", discovered_video_stage if cfg["video"]["source"] == DISCOVER
+                          else video_source_stage)
     if zenoh:
         from gcs.stages.watches import watches_stage
         from gcs.stages.zenoh_video import zenoh_video_stage

@@ -17,7 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="vehicle link: udpin://0.0.0.0:14540, udpout://HOST:PORT, tcpout://HOST:PORT, "
                         "serial:///dev/ttyUSB0:57600")
     p.add_argument("--plan", metavar="FILE", help="QGroundControl .plan to upload and fly to completion")
-    p.add_argument("--video", metavar="URL", help="video source, a URL or file (sets video.source)")
+    p.add_argument("--video", metavar="URL", help="video source, a URL or file (sets video.source); 'mavlink': "
+                                                  "the stream the vehicle's camera names (VIDEO_STREAM_INFORMATION)")
     p.add_argument("--zenoh", metavar="ENDPOINT", help="Zenoh endpoint for watches and video")
     p.add_argument("--port", type=int, default=None, help="web view port (default: config web.port, 8080)")
     p.add_argument("--record", metavar="DIR", help="write the mission folder (with the tlog) under DIR")

@@ -9,6 +9,9 @@ frame gets the one derived from the vehicle's telemetry at its capture time (gcs
 """
 from __future__ import annotations
 
+import asyncio
+import logging
+
 from fusion.types import Alert
 from gcs.stages.geometry import with_camera_pose
 
@@ -39,6 +42,36 @@ async def video_source_stage(station) -> None:
     finally:
         source.close()
         station.resources.pop("video_source", None)
+
+
+log = logging.getLogger("gcs.stages.video_source")
+DISCOVER = "mavlink"  # video.source that means: ask the vehicle's MAVLink camera
+
+
+async def discovered_video_stage(station) -> None:
+    """`video.source = "mavlink"`: the stream the vehicle's camera names in VIDEO_STREAM_INFORMATION
+    (MAVSDK's camera plugin), opened as video.source would be. A camera that does not answer fails
+    this stage (CommandTimeout), and the supervisor asks again with backoff."""
+    link = station.resources.get("vehicle")
+    ask = getattr(link, "video_stream_uri", None)
+    if ask is None:
+        raise RuntimeError("video.source = mavlink: this vehicle link cannot ask the camera for its stream")
+    while not getattr(link, "connected", False):
+        await asyncio.sleep(0.5)
+    from drivers.video import STREAM_SCHEMES
+
+    uri = await ask()
+    if not uri.startswith(STREAM_SCHEMES):
+        station.bus.publish("alert", Alert(station.clock.now(), "video_lost",
+                                           f"the camera's stream {uri!r} is no URL this station opens"))
+        raise RuntimeError(f"the camera's VIDEO_STREAM_INFORMATION names {uri!r}, not an RTSP/UDP/HTTP stream "
+                           "(a Zenoh camera: use --zenoh)")
+    log.info("video: the camera's stream is %s", uri)
+    station.cfg["video"]["source"] = uri
+    try:
+        await video_source_stage(station)
+    finally:
+        station.cfg["video"]["source"] = DISCOVER
 
 
 stage = video_source_stage
