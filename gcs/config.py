@@ -22,6 +22,9 @@ DEFAULTS: dict[str, Any] = {
     # the body at mount_pitch_deg/mount_yaw_deg); mount_up_m: camera above the autopilot's position;
     # calibration: an OpenCV YAML/JSON camera matrix (else CAMERA_INFORMATION); max_gap_s/max_hold_s: how
     # far telemetry is interpolated across a gap / held past its newest sample before there is no pose
+    # where tracks' ground positions come from: "telemetry" (the camera pose), "aruco" (ground markers of
+    # known position, `markers` = a JSON file {"size_m": 0.5, "markers": {"3": [east_m, north_m], ...}}), "none"
+    "ground": {"source": "telemetry", "markers": "", "dictionary": "DICT_4X4_50"},
     "camera": {"mount": "gimbal", "mount_pitch_deg": -90.0, "mount_yaw_deg": 0.0, "mount_up_m": 0.2,
                "calibration": "", "max_gap_s": 1.0, "max_hold_s": 0.25},
     "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_port": -1, "rate_hz": 20.0,

@@ -159,3 +159,63 @@ def _still(h, shape, px: float = 0.5) -> bool:
     hgt, wid = shape[:2]
     pts = np.array([[wid * x, hgt * y] for x in (0.2, 0.5, 0.8) for y in (0.2, 0.5, 0.8)])
     return float(np.max(np.linalg.norm(apply_homography(h, pts) - pts, axis=1))) < px
+
+
+class GroundPositions:
+    """Tracks' ground positions by `ground.source`: "telemetry" (the frame's camera pose), "aruco" (the
+    homography from ground markers in the frame, fusion/aruco.py; `ground.markers` names their file),
+    or "none". A frame without what its source needs gives tracks without ground positions."""
+
+    def __init__(self, cfg: dict) -> None:
+        g = cfg.get("ground", {})
+        self.source = g.get("source", "telemetry")
+        if self.source not in ("telemetry", "aruco", "none"):
+            raise ValueError(f"ground.source '{self.source}' is not one of telemetry, aruco, none")
+        self.dictionary = g.get("dictionary", "DICT_4X4_50")
+        self.markers: dict[int, tuple[float, float]] = {}
+        self.size_m: float | None = None
+        if self.source == "aruco":
+            self.markers, self.size_m = load_markers(g.get("markers", ""))
+        self.frames_without = 0
+
+    def __call__(self, frame: Frame, tracks: list) -> list:
+        from gcs.perception import with_ground_positions
+
+        if self.source == "telemetry":
+            return with_ground_positions(tracks, frame.camera)
+        if self.source == "none" or not tracks:
+            return tracks
+        from fusion.aruco import detect_markers, homography_from_markers, pixels_to_ground
+        from fusion.ground import foot_point
+
+        try:
+            h = homography_from_markers(detect_markers(frame.image, dictionary=self.dictionary), self.markers,
+                                        size_m=self.size_m)
+        except ValueError:
+            self.frames_without += 1
+            return tracks
+        en = pixels_to_ground(h, np.array([foot_point(t.box_xyxy) for t in tracks]))
+        return [dataclasses.replace(t, ground_en_m=(float(e), float(n))) if np.isfinite([e, n]).all() else t
+                for t, (e, n) in zip(tracks, en)]
+
+
+def load_markers(path: str) -> tuple[dict[int, tuple[float, float]], float | None]:
+    """({marker id: (east, north)}, size or None) from a markers file; ValueError saying what is wrong."""
+    import json
+    from pathlib import Path
+
+    if not path:
+        raise ValueError("ground.source = aruco needs ground.markers, a JSON file of the markers' positions")
+    try:
+        d = json.loads(Path(path).read_text())
+        markers = {int(k): (float(v[0]), float(v[1])) for k, v in d["markers"].items()}
+        size = d.get("size_m")
+        size = None if size is None else float(size)
+    except FileNotFoundError:
+        raise ValueError(f"markers file not found: {path}") from None
+    except (ValueError, KeyError, TypeError, IndexError) as e:
+        raise ValueError(f"{path}: not a markers file ({e}); expected "
+                         '{"size_m": 0.5, "markers": {"3": [east_m, north_m]}}') from None
+    if len(markers) < (1 if size else 4):
+        raise ValueError(f"{path}: {len(markers)} markers; four are needed (or one with size_m)")
+    return markers, size

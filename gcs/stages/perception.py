@@ -7,7 +7,8 @@ serving telemetry and watches; while it works, newer frames replace older ones i
 so the stage always processes the newest frame and never builds a backlog. The camera's motion since
 the last processed frame is handed to the tracker (from the frames' camera poses, or from the
 pictures' background when there are none: gcs/stages/geometry.FrameMotion), and with camera poses
-each track gets its ground position (`TrackSnapshot.ground_en_m`, the box's foot point projected). The live Perception is
+each track gets its ground position (`TrackSnapshot.ground_en_m`, the box's foot point projected;
+`ground.source`: through the camera pose, or ArUco ground markers, or none). The live Perception is
 left in `station.resources["perception"]` (the posture stage reads track histories from its
 tracker) and per-frame stats in `station.state.stats["perception"]`.
 """
@@ -16,8 +17,8 @@ from __future__ import annotations
 import asyncio
 import time
 
-from gcs.perception import Perception, PerceptionConfig, with_ground_positions
-from gcs.stages.geometry import FrameMotion
+from gcs.perception import Perception, PerceptionConfig
+from gcs.stages.geometry import FrameMotion, GroundPositions
 
 
 async def perception_stage(station) -> None:
@@ -29,6 +30,7 @@ async def perception_stage(station) -> None:
     frames = 0
     t_start = time.monotonic()
     motion = FrameMotion(station)
+    ground = GroundPositions(station.cfg)
     try:
         while not station.stopping:
             frame = await sub.get()
@@ -38,7 +40,7 @@ async def perception_stage(station) -> None:
             ego = await asyncio.to_thread(motion.between, frame, [t.box_xyxy for t in station.state.tracks])
             stats["ego_motion"] = motion.source
             dets, tracks = await asyncio.to_thread(_step, perception, frame.image, ego)
-            tracks = with_ground_positions(tracks, frame.camera)
+            tracks = ground(frame, tracks)
             frames += 1
             stats.update(frames=frames, dropped=sub.dropped, tracks=len(tracks),
                          latency_s=time.monotonic() - t0,
