@@ -25,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=40.0, metavar="S", help="simulated seconds per case")
     p.add_argument("--people", type=int, default=12, help="people in view per frame")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--no-tlog", dest="tlog", action="store_false",
+                   help="skip the real flight.tlog's attitude interpolation check")
     p.add_argument("--latency-frames", type=int, default=60,
                    help="rendered frames per latency for the latency estimate (0: skip it)")
 
@@ -186,8 +188,49 @@ def estimate_latency(latency_s: float, *, frames: int, seed: int):
     return estimator.estimate()
 
 
+def real_attitude(path) -> dict:
+    """The real ArduCopter flight.tlog through the station's telemetry code: what it refuses, the attitude
+    rate in the air, and the slerp error at a sample held out between its two neighbours (every other one)."""
+    import numpy as np
+    from pymavlink import mavutil
+
+    from drivers.vehicle_pose import TelemetryGeometry
+    from fusion.camera_pose import quat_from_euler, quat_to_matrix, slerp
+
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    geo, ts, qs, in_air = TelemetryGeometry(), [], [], False
+    while (m := log.recv_match()) is not None:
+        geo.on_message(m, getattr(m, "_timestamp", 0.0))
+        if m.get_type() == "VFR_HUD":
+            in_air = m.throttle > 10  # the motors up: a flight, not the bench
+        elif m.get_type() == "ATTITUDE" and in_air:
+            ts.append(m.time_boot_ms / 1000.0)
+            qs.append(quat_from_euler(m.roll, m.pitch, m.yaw))
+    ts = np.array(ts)
+    err = []
+    for i in range(1, len(ts) - 1, 2):
+        if not 0 < ts[i + 1] - ts[i - 1] <= 1.0:
+            continue
+        f = (ts[i] - ts[i - 1]) / (ts[i + 1] - ts[i - 1])
+        r = quat_to_matrix(slerp(qs[i - 1], qs[i + 1], f)).T @ quat_to_matrix(qs[i])
+        err.append(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2)))))
+    dt = np.diff(ts)
+    return {"refused": dict(geo.refused), "attitude_hz": float(1 / np.median(dt[dt > 0])) if len(dt) else 0.0,
+            "held_out": len(err), "median_deg": float(np.median(err)) if err else float("nan"),
+            "p95_deg": float(np.percentile(err, 95)) if err else float("nan")}
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
+
+    if args.tlog:
+        from drivers.datasets import flight_tlog
+
+        r = real_attitude(flight_tlog())
+        print(f"real flight.tlog (ArduCopter, in the air): ATTITUDE at {r['attitude_hz']:.1f} Hz; every other sample "
+              f"held out and slerped from its neighbours: error median {r['median_deg']:.2f} deg, p95 "
+              f"{r['p95_deg']:.2f} deg (n {r['held_out']}); refused by the station: {r['refused'] or 'nothing'}",
+              flush=True)
 
     cases = []
     for alt in (10.0, 30.0, 60.0):
