@@ -103,3 +103,32 @@ def test_a_still_camera_hands_on_no_motion():
     h = motion.between(Frame(3, 0.2, 0.2, shifted))
     assert motion.source == "image" and h[0, 2] == pytest.approx(5.0, abs=0.3)
     assert math.isfinite(h[1, 2])
+
+
+def test_auto_latency_settles_on_the_true_latency_and_is_used():
+    """video.latency_s = "auto": the station's own path (FramePoser + FrameMotion) learns 0.25 s while
+    the drone yaws, starting from the 0.12 s default."""
+    from types import SimpleNamespace
+
+    from drivers.sim.scenario import load_scenario
+    from drivers.sim.world import World
+    from drivers.vehicle_pose import TelemetryGeometry
+    from gcs.lab.benchmarks.geometry import _Drone, _frames, _scan
+    from gcs.stages.geometry import FrameMotion, FramePoser
+
+    rng = np.random.default_rng(4)
+    drone = _Drone(_scan, alt_m=30.0, pitch_deg=-45.0, attitude_hz=50.0, duration_s=12.0, rng=rng,
+                   width_px=640, height_px=360)
+    world = World(load_scenario("demo"), seed=4)
+    geo, poser = TelemetryGeometry(), FramePoser(0.12, estimate=True)
+    station = SimpleNamespace(resources={"vehicle": SimpleNamespace(camera_geometry=geo), "frame_poser": poser})
+    motion = FrameMotion(station)
+    for arrival, t_cap in _frames(0.25, 12.0, rng):
+        drone.feed(geo, arrival)
+        image, truth = world.render(drone.true_camera(t_cap), t_cap)
+        frame = poser.pose(geo, Frame(0, t_cap + 5000.0, arrival, image))
+        motion.between(frame, [p.box_xyxy for p in truth.people])
+        if not poser.estimating:
+            break
+    assert poser.stats["latency_estimated"], poser.stats
+    assert poser.latency_s == pytest.approx(0.255, abs=0.02)
