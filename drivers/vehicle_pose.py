@@ -76,6 +76,7 @@ class TelemetryGeometry:
         self._logged: dict[tuple[str, int, int, str], float] = {}
         self.counts: dict[str, int] = {}
         self.gimbal_seen = False
+        self.system_id: int | None = None
 
     # ------------------------------------------------------------------ in
 
@@ -99,6 +100,14 @@ class TelemetryGeometry:
     def on_message(self, msg: Any, arrival_s: float) -> None:
         handler = _HANDLERS.get(msg.get_type())
         if handler is None:
+            return
+        # one vehicle's geometry: the first system that sends any of it (a second drone or a GCS
+        # relaying on the same link must not mix its position in)
+        sysid = msg.get_srcSystem()
+        if self.system_id is None:
+            self.system_id = sysid
+        elif sysid != self.system_id:
+            self.counts["other_system"] = self.counts.get("other_system", 0) + 1
             return
         with self._lock:
             try:

@@ -157,3 +157,31 @@ def test_composition_order():
     down = quat_from_euler(0, R(-90), 0)
     forward = quat_to_matrix(quat_multiply(yaw90, down))[:, 0]
     np.testing.assert_allclose(forward, [0, 0, 1], atol=1e-9)  # NED: straight down
+
+
+def test_telemetry_of_another_system_on_the_link_is_kept_out():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from drivers.vehicle_pose import TelemetryGeometry
+
+    geo = TelemetryGeometry(intrinsics=K)
+    parser = mavlink.MAVLink(None)
+    ours, theirs = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+
+    def feed(mav, msg, t):
+        for m in parser.parse_buffer(msg.pack(mav)) or []:
+            geo.on_message(m, t)
+
+    feed(ours, mavlink.MAVLink_home_position_message(473977420, 85455940, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0), 0.0)
+    for i in range(5):
+        t = i * 0.1
+        feed(ours, mavlink.MAVLink_global_position_int_message(int(t * 1000), 473977420, 85455940, 518000, 30000,
+                                                               0, 0, 0, 0), t)
+        feed(theirs, mavlink.MAVLink_global_position_int_message(int(t * 1000), 473987420, 85455940, 518000, 90000,
+                                                                 0, 0, 0, 0), t + 0.01)
+        feed(ours, mavlink.MAVLink_attitude_quaternion_message(int(t * 1000), 1, 0, 0, 0, 0, 0, 0), t)
+        feed(ours, mavlink.MAVLink_gimbal_device_attitude_status_message(
+            0, 0, int(t * 1000), 32, list(quat_from_euler(0, R(-90), 0)), 0, 0, 0, 0, 0, 0, 0), t)
+    pose = geo.pose_at(0.25)
+    assert pose.up_m == pytest.approx(30.0) and abs(pose.north_m) < 0.01
+    assert geo.counts["other_system"] == 5
