@@ -16,7 +16,8 @@ DEFAULTS: dict[str, Any] = {
               "fetch_profiles": True,
               "acl": {}},  # {watches = [...], stations = [...]}: access control by certificate name (docs/security.md)
     "video": {"source": "", "width_px": 1280, "height_px": 720, "hfov_deg": 70.0, "fps": 15.0},
-    "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_port": -1, "rate_hz": 20.0,
+    "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_token": "", "tls_cert": "", "tls_key": "",
+            "supervisor_port": -1, "rate_hz": 20.0,
             "jpeg_quality": 75, "video_width_px": 800, "scene_hz": 1.0},
     "alerts": {"unknown_person_s": 10.0, "watch_offline": True, "fall": True, "dedupe_s": 5.0,
                "no_go_zones": []},

@@ -263,8 +263,9 @@ def test_viser_share_button_is_hidden_and_request_refused(running, ctx):
     page.close()
 
 
-def test_token_gates_the_page(ctx):
-    st = syn.StationThread(make_station("web.token=correct-horse-battery")).start()
+def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
+    st = syn.StationThread(make_station("web.token=correct-horse-battery",
+                                        "web.supervisor_token=supervisor-staple-42")).start()
     try:
         page = ctx.new_page()
         page.add_init_script(B.FRAME_PROBE_JS)
@@ -277,10 +278,50 @@ def test_token_gates_the_page(ctx):
         page.get_by_role("button", name="Enter", exact=True).click()
         page.get_by_text("Access refused").wait_for()
         assert page.locator("[data-aerotag=people]").count() == 0
-        page.locator("[role=dialog] input").fill("correct-horse-battery")
+        page.locator("[role=dialog] input").fill("supervisor-staple-42")
         page.get_by_role("button", name="Enter", exact=True).click()
-        page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=20_000)
+        page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=90_000)
         page.screenshot(path=str(ARTIFACTS / "browser_token.png"))
         page.close()
+        # the supervisor's secret at the pilot's page: refused, no page, no controls
+        page = ctx.new_page()
+        page.goto(urls(st)["pilot"])
+        page.get_by_text("token required").wait_for(timeout=60_000)
+        page.locator("[role=dialog] input").fill("supervisor-staple-42")
+        page.get_by_role("button", name="Enter", exact=True).click()
+        page.get_by_text("Access refused").wait_for()
+        page.wait_for_timeout(1000)
+        assert page.locator("[data-aerotag=people]").count() == 0
+        assert page.get_by_role("button", name="Land", exact=True).count() == 0
+        page.locator("[role=dialog] input").fill("correct-horse-battery")
+        page.get_by_role("button", name="Enter", exact=True).click()
+        page.get_by_role("button", name="Land", exact=True).wait_for(timeout=90_000)
+        page.close()
+    finally:
+        st.stop()
+
+
+def test_https_page_in_chromium(tmp_path):
+    import subprocess
+
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                    "-keyout", str(tmp_path / "k.pem"), "-out", str(tmp_path / "c.pem"), "-days", "2",
+                    "-subj", "/CN=localhost", "-addext", "subjectAltName=IP:127.0.0.1"],
+                   check=True, capture_output=True)
+    st = syn.StationThread(make_station("web.token=correct-horse-battery", f"web.tls_cert={tmp_path / 'c.pem'}",
+                                        f"web.tls_key={tmp_path / 'k.pem'}")).start()
+    try:
+        url = urls(st)["pilot"]
+        assert url.startswith("https://")
+        with B.browser(viewport=(1280, 800), ignore_https_errors=True) as c:  # the test's own self-signed cert
+            page = c.new_page()
+            page.add_init_script(B.FRAME_PROBE_JS)
+            page.goto(url)
+            page.get_by_text("token required").wait_for(timeout=60_000)
+            page.locator("[role=dialog] input").fill("correct-horse-battery")
+            page.get_by_role("button", name="Enter", exact=True).click()
+            page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=90_000)
+            B.wait_streaming(page, min_fps=3)
+            assert page.evaluate("location.protocol") == "https:"
     finally:
         st.stop()

@@ -22,9 +22,10 @@ TOKEN = "correct-horse-battery"
 class RawViserClient:
     """A hand-rolled viser client: decodes the server's windows, sends any message it likes."""
 
-    def __init__(self, port: int) -> None:
-        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                          open_timeout=10)
+    def __init__(self, port: int, *, ssl_context=None) -> None:
+        scheme = "wss" if ssl_context is not None else "ws"
+        self.ws = connect(f"{scheme}://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                          open_timeout=10, ssl=ssl_context)
         self.messages: list[dict] = []
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -10.0, 10.0],
                    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,

@@ -47,11 +47,54 @@ def check_exposure(host: str, token: str) -> bool:
     return True
 
 
+@dataclass(frozen=True, slots=True)
+class Secrets:
+    """Each role's own secret (a supervisor's never opens the pilot's page) and the TLS files, if any."""
+
+    pilot: str
+    supervisor: str
+    tls_cert: str = ""
+    tls_key: str = ""
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.tls_cert)
+
+
+def role_secrets(web: Mapping[str, Any]) -> Secrets:
+    """The `[web]` table's secrets, checked: raises ExposureError with what to set.
+
+    Beyond 127.0.0.1 both roles need a secret of their own (at least 8 characters, not the same) and
+    the view must speak HTTPS (`tls_cert` + `tls_key`), or the secrets would cross the network in
+    clear; behind a TLS reverse proxy the view stays on 127.0.0.1. On 127.0.0.1 a supervisor secret
+    is optional, but never the pilot's."""
+    host = str(web.get("host", "127.0.0.1"))
+    s = Secrets(str(web.get("token", "")), str(web.get("supervisor_token", "")),
+                str(web.get("tls_cert", "")), str(web.get("tls_key", "")))
+    check_exposure(host, s.pilot)
+    if bool(s.tls_cert) != bool(s.tls_key):
+        raise ExposureError("HTTPS needs both web.tls_cert and web.tls_key (PEM files)")
+    if s.supervisor and s.supervisor == s.pilot:
+        raise ExposureError("web.supervisor_token is the pilot's web.token: give the supervisor a secret "
+                            "of their own, or a supervisor could open the pilot page")
+    if not is_loopback(host):
+        if len(s.supervisor) < 8:
+            raise ExposureError(
+                f"the web view would listen on {host}: set the supervisor's own secret "
+                "(--set web.supervisor_token=..., at least 8 characters, not the pilot's web.token)")
+        if not s.tls:
+            raise ExposureError(
+                f"the web view would listen on {host} over plain HTTP, so the secrets would cross the "
+                "network in clear: set web.tls_cert and web.tls_key, or keep web.host=127.0.0.1 behind "
+                "a TLS reverse proxy (docs/webview.md)")
+    return s
+
+
 def exposure_problem(web: Mapping[str, Any]) -> str | None:
-    """What is wrong with a `[web]` settings table's exposure (host without a token), or None: for
-    commands that refuse an unsafe exposure before they start anything."""
+    """What is wrong with a `[web]` settings table's exposure (host without secrets or HTTPS), or None:
+    for commands that refuse an unsafe exposure before they start anything."""
     try:
-        check_exposure(str(web.get("host", "127.0.0.1")), str(web.get("token", "")))
+        role_secrets(web)
     except ExposureError as e:
         return str(e)
     return None

@@ -33,6 +33,7 @@ from ui.controls import Controls
 from ui.model import PersonRow, en_to_geo
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
 from ui.scene import SceneInput, SceneView
+from ui.tls import TlsFiles, TlsFront
 
 log = logging.getLogger("ui.web")
 audit = logging.getLogger("ui.control")  # who holds control, what was refused: the audit trail
@@ -108,11 +109,14 @@ class FrameEncoder:
         return self._placeholder
 
 
-def _remote_address(server, client_id: int) -> str:
-    """The browser's address (viser 1.1 keeps the raw websocket per client id)."""
+def _remote_address(server, client_id: int, tls=None) -> str:
+    """The browser's address (viser 1.1 keeps the raw websocket per client id; behind the TLS front,
+    the front knows which loopback port carries which browser)."""
     try:
         conn = server._websock_server._live_connections[client_id]
         host, port = conn.remote_address[:2]
+        if tls is not None:
+            return tls.peer_of(int(port)) or f"{host}:{port}"
         return f"{host}:{port}"
     except Exception:  # a viser without that attribute: still list the visitor
         return "unknown"
@@ -122,7 +126,8 @@ class WebView:
     def __init__(self, *, role: Role = "pilot", host: str = "127.0.0.1", port: int = 8080, token: str = "",
                  emit: Emit | None = None, presence: Presence | None = None,
                  encoder: FrameEncoder | None = None, title: str = "AeroTag",
-                 scene_hz: float = 1.0, control: ControlLease | None = None) -> None:
+                 scene_hz: float = 1.0, control: ControlLease | None = None,
+                 tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None) -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -143,13 +148,29 @@ class WebView:
         self._lock = threading.Lock()
         self._state = ViewState()
         self.server = None
+        self.tls = tls
+        self._front: TlsFront | None = None
+        # control changes and refusals, as one line each, for the mission recording (web stage)
+        self.on_audit = on_audit
+
+    def audit(self, level: int, msg: str, *args) -> None:
+        audit.log(level, msg, *args)
+        if self.on_audit is not None:
+            try:
+                self.on_audit(msg % args if args else msg)
+            except Exception:
+                log.exception("recording an audit line failed")
 
     # -------------------------------------------------------------- life cycle
 
     def start(self) -> "WebView":
         import viser
 
-        server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+        front_ctx = self.tls.context() if self.tls is not None else None  # a bad certificate fails first
+        if front_ctx is not None:  # viser only on loopback; the TLS front listens where asked
+            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        else:
+            server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
         # Never the share tunnel: hide its button and refuse the request should a page send one anyway.
         server.request_share_url = self._refuse_share  # type: ignore[method-assign]
         server.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False,
@@ -159,24 +180,36 @@ class WebView:
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self.server = server
+        if self.tls is not None:
+            try:
+                self._front = TlsFront(self.tls, self.host, self.requested_port, int(server.get_port())).start()
+            except BaseException:
+                server.stop()
+                self.server = None
+                raise
         if self.requested_port and self.port != self.requested_port:
             log.warning("port %d was busy: the %s view is on %d", self.requested_port, self.role, self.port)
         log.info("%s view on %s%s", self.role, self.url, " (token required)" if self.needs_token else "")
         return self
 
     def stop(self) -> None:
+        if self._front is not None:
+            self._front.stop()
+            self._front = None
         if self.server is not None:
             self.server.stop()
             self.server = None
 
     @property
     def port(self) -> int:
+        if self._front is not None:
+            return self._front.port
         return int(self.server.get_port()) if self.server is not None else self.requested_port
 
     @property
     def url(self) -> str:
         host = self.host if self.host not in ("0.0.0.0", "::") else "127.0.0.1"
-        return f"http://{host}:{self.port}/"
+        return f"{'https' if self.tls is not None else 'http'}://{host}:{self.port}/"
 
     def _refuse_share(self, *_a, **_k) -> None:
         log.warning("a share-tunnel request was refused: AeroTag never exposes the view through viser's tunnel")
@@ -185,7 +218,7 @@ class WebView:
     # -------------------------------------------------------------- clients
 
     def _on_connect(self, client) -> None:
-        address = _remote_address(self.server, client.client_id)
+        address = _remote_address(self.server, client.client_id, self._front)
         self.presence.join(self.role, client.client_id, address, authorised=not self.needs_token)
         log.info("%s page connected from %s (client %d)", self.role, address, client.client_id)
         if self.needs_token:
@@ -199,7 +232,7 @@ class WebView:
             page = self.pages.pop(client.client_id, None)
         log.info("%s page disconnected (client %d)", self.role, client.client_id)
         if self.role == "pilot" and self.control.release(client.client_id):
-            audit.warning("control: %s disconnected; control is free (not passed on to an open page: "
+            self.audit(logging.WARNING, "control: %s disconnected; control is free (not passed on to an open page: "
                           "the next pilot page to connect, or one that presses Take control, gets it)",
                           f"pilot@{page.address}" if page else f"client {client.client_id}")
 
@@ -220,11 +253,12 @@ class WebView:
                 self._open_page(client, address)
                 return
             tries["n"] += 1
-            log.warning("wrong token from %s (%d tries)", address, tries["n"])
+            self.audit(logging.WARNING, "access: REFUSED %s page from %s: wrong token (%d tries)",
+                       self.role, address, tries["n"])
             text.value = ""
             client.add_notification("Wrong token", "Access refused.", color="red", auto_close_seconds=4.0)
             if tries["n"] >= 5:
-                log.warning("closing %s after 5 wrong tokens", address)
+                self.audit(logging.WARNING, "access: closing %s page from %s after 5 wrong tokens", self.role, address)
                 import asyncio
 
                 conn = self.server._websock_server._live_connections.get(client.client_id)
@@ -234,7 +268,7 @@ class WebView:
     def _open_page(self, client, address: str) -> None:
         if self.role == "pilot" and self.control.holder is None:
             if self.control.claim_if_free(client.client_id, address):
-                audit.info("control: pilot@%s holds control (first pilot page while control was free)", address)
+                self.audit(logging.INFO, "control: pilot@%s holds control (first pilot page while control was free)", address)
         page = Page(self, client, address)
         with self._lock:
             self.pages[client.client_id] = page
@@ -247,17 +281,17 @@ class WebView:
         """Publish a pilot page's intent if its page may send it (decided here, never by the page)."""
         who = f"{self.role}@{page.address}"
         if self.role != "pilot" or page.client.client_id not in self.pages:
-            audit.warning("control: REFUSED %s from %s: not an open pilot page", intent.name, who)
+            self.audit(logging.WARNING, "control: REFUSED %s from %s: not an open pilot page", intent.name, who)
             return False
         d = self.control.decide(page.client.client_id, intent.name)
         if not d.allowed:
-            audit.warning("control: REFUSED %s %s from %s: %s", intent.name, intent.args, who, d.reason)
+            self.audit(logging.WARNING, "control: REFUSED %s %s from %s: %s", intent.name, intent.args, who, d.reason)
             page.popup("Refused", f"{intent.name.replace('_', ' ')}: {d.reason}.", "warning", 8.0)
             return False
         if intent.name == "follow":  # what the drone follows, for the page that gets control next
             self.following = intent.args.get("key") or intent.args.get("track_id")
         if d.override:
-            audit.warning("control: emergency %s from %s, sent: %s", intent.name, who, d.reason)
+            self.audit(logging.WARNING, "control: emergency %s from %s, sent: %s", intent.name, who, d.reason)
             holder = self.control.holder
             hpage = self.pages.get(holder.client_id) if holder is not None else None
             if hpage is not None:
@@ -273,9 +307,9 @@ class WebView:
             return
         prev = self.control.take(page.client.client_id, page.address)
         if prev is None:
-            audit.warning("control: pilot@%s took control (it was free)", page.address)
+            self.audit(logging.WARNING, "control: pilot@%s took control (it was free)", page.address)
             return
-        audit.warning("control: pilot@%s took control from %s", page.address, prev.label)
+        self.audit(logging.WARNING, "control: pilot@%s took control from %s", page.address, prev.label)
         ppage = self.pages.get(prev.client_id)
         if ppage is not None:
             ppage.popup("Control taken", f"pilot@{page.address} took control at "

@@ -84,12 +84,19 @@ def run(args: argparse.Namespace) -> int:
     wall_offset = started_unix - clock0 if started_unix else 0.0
     encoder = FrameEncoder(width_px=int(cfg_web.get("video_width_px", 960)),
                            quality=int(cfg_web.get("jpeg_quality", 75)))
-    view = WebView(role="supervisor", host=args.host or cfg_web["host"],
-                   port=int(cfg_web["port"] if args.port is None else args.port), token=str(cfg_web.get("token", "")),
-                   encoder=encoder, title=f"AeroTag review {info.mission_id}")
+    from ui.roles import role_secrets
+    from ui.tls import TlsError, TlsFiles
+
     try:
+        host = args.host or cfg_web["host"]
+        secrets = role_secrets({**cfg_web, "host": host})  # a reviewer is a supervisor: their secret
+        view = WebView(role="supervisor", host=host,
+                       port=int(cfg_web["port"] if args.port is None else args.port),
+                       token=secrets.supervisor or secrets.pilot, encoder=encoder,
+                       title=f"AeroTag review {info.mission_id}",
+                       tls=TlsFiles(secrets.tls_cert, secrets.tls_key) if secrets.tls else None)
         view.start()
-    except (ExposureError, OSError) as e:
+    except (ExposureError, TlsError, OSError) as e:
         print(f"gcs review: {e}", file=sys.stderr)
         return 2
     path = mission.path

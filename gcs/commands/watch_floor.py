@@ -95,10 +95,15 @@ def run(args: argparse.Namespace) -> int:
             web = (args.cfg or {}).get("web", {}) if hasattr(args, "cfg") else {}
             configured = int(web.get("supervisor_port", -1))  # -1: the station's "next to the pilot's"
             port = args.port if args.port is not None else (configured if configured >= 0 else 8081)
+            from ui.roles import role_secrets
+            from ui.tls import TlsError, TlsFiles
+
             try:
+                secrets = role_secrets(web)  # the floor is read-only: the supervisor's secret
                 view = WebView(role="supervisor", host=str(web.get("host", "127.0.0.1")), port=port,
-                               token=str(web.get("token", "")), title="AeroTag watch floor").start()
-            except ExposureError as e:
+                               token=secrets.supervisor or secrets.pilot, title="AeroTag watch floor",
+                               tls=TlsFiles(secrets.tls_cert, secrets.tls_key) if secrets.tls else None).start()
+            except (ExposureError, TlsError) as e:
                 print(f"gcs watch-floor: {e}", file=sys.stderr)
                 return 2
             print(f"gcs watch-floor: {view.url}", flush=True)

@@ -28,7 +28,7 @@ log = logging.getLogger("gcs.stages.record")
 TOPICS: dict[str, str] = {
     "vehicle": "fifo", "frame": "latest", "tracks": "fifo", "detections": "fifo", "imu": "fifo",
     "watch_status": "fifo", "profile": "fifo", "posture": "fifo", "tags": "fifo", "truth": "fifo",
-    "alert": "fifo", "alert_ack": "fifo", "intent": "fifo",
+    "alert": "fifo", "alert_ack": "fifo", "intent": "fifo", "control": "fifo",
 }
 
 # topic -> how one of its items goes to the recorder (alerts go through _AlertLog, which dedupes them)
@@ -46,6 +46,7 @@ WRITERS: dict[str, Writer] = {
     "truth": lambda rec, t, x: rec.put_truth(t, x),
     "alert_ack": lambda rec, t, a: rec.put_ack(t, a),
     "intent": lambda rec, t, i: rec.put_action(t, i),
+    "control": lambda rec, t, line: rec.put_event(t, "control", line),  # who holds control, refusals
 }
 
 

@@ -11,7 +11,8 @@ Optional station resources it draws when present (others may fill them):
                                          seen on the bus sets it too)
   station.resources["mission_enu_m"]     list of (east, north, up) waypoints, when there is no plan
   station.resources["no_go_zones_en_m"]  list of polygons [(east, north), ...] (added to cfg alerts.no_go_zones)
-It publishes station.resources["web"] = {"pilot": WebView, "supervisor": WebView} once serving.
+Control changes and refusals (ui.web's audit lines) go on the bus "control" as text; the record stage
+keeps them as mission events. It publishes station.resources["web"] = {"pilot": WebView, "supervisor": WebView} once serving.
 """
 from __future__ import annotations
 
@@ -24,8 +25,9 @@ from collections import deque
 
 from fusion.types import PostureEstimate, StationState
 from ui.model import camera_from_vehicle, drone_pose_en, geo_to_en, people_rows, plan_geometry, watches_online
-from ui.roles import ControlLease, ExposureError, Presence
+from ui.roles import ControlLease, ExposureError, Presence, role_secrets
 from ui.scene import SceneInput, TrailBook
+from ui.tls import TlsError, TlsFiles
 from ui.web import FrameEncoder, ViewState, WebView
 
 log = logging.getLogger("gcs.stages.web")
@@ -129,18 +131,23 @@ def supervisor_port(cfg_web: dict, pilot_port: int) -> int:
     return pilot_port + 1 if p < 0 else p
 
 
-def start_views(cfg_web: dict, emit) -> tuple[WebView, WebView]:
-    """Start the pilot's and the supervisor's servers (raises ui.roles.ExposureError on unsafe settings)."""
+def start_views(cfg_web: dict, emit, on_audit=None) -> tuple[WebView, WebView]:
+    """Start the pilot's and the supervisor's servers (raises ui.roles.ExposureError on unsafe settings,
+    ui.tls.TlsError on an unusable certificate)."""
     presence, control = Presence(), ControlLease()  # both pages list the same people and holder
     encoder = FrameEncoder(width_px=int(cfg_web.get("video_width_px", 800)),
                            quality=int(cfg_web.get("jpeg_quality", 75)))
-    host, token = str(cfg_web.get("host", "127.0.0.1")), str(cfg_web.get("token", ""))
+    secrets = role_secrets(cfg_web)  # each role its own secret; HTTPS beyond this machine
+    tls = TlsFiles(secrets.tls_cert, secrets.tls_key) if secrets.tls else None
+    host = str(cfg_web.get("host", "127.0.0.1"))
     scene_hz = float(cfg_web.get("scene_hz", 1.0))
-    pilot = WebView(role="pilot", host=host, port=int(cfg_web.get("port", 8080)), token=token, emit=emit,
-                    presence=presence, encoder=encoder, scene_hz=scene_hz, control=control)
+    pilot = WebView(role="pilot", host=host, port=int(cfg_web.get("port", 8080)), token=secrets.pilot, emit=emit,
+                    presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
+                    on_audit=on_audit)
     # validate both before binding anything
-    supervisor = WebView(role="supervisor", host=host, port=0, token=token, emit=emit, presence=presence,
-                         encoder=encoder, scene_hz=scene_hz, control=control)
+    supervisor = WebView(role="supervisor", host=host, port=0, token=secrets.supervisor, emit=emit,
+                         presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
+                         on_audit=on_audit)
     pilot.start()
     supervisor.requested_port = supervisor_port(cfg_web, pilot.port)
     try:
@@ -164,9 +171,12 @@ async def web_stage(station) -> None:
         log.info("intent %s %s from %s", intent.name, intent.args, intent.origin)
         loop.call_soon_threadsafe(station.bus.publish, "intent", intent)
 
+    def on_audit(line: str) -> None:  # control changes and refusals: into the mission (record stage)
+        loop.call_soon_threadsafe(station.bus.publish, "control", line)
+
     try:
-        views = await asyncio.to_thread(start_views, cfg_web, emit)
-    except ExposureError as e:
+        views = await asyncio.to_thread(start_views, cfg_web, emit, on_audit)
+    except (ExposureError, TlsError) as e:
         # a configuration error, not a crash to retry: say what to set and stop the station
         log.error("web view not started: %s", e)
         print(f"gcs: web view not started: {e}", file=sys.stderr)

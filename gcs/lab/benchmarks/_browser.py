@@ -63,8 +63,9 @@ def chromium_available() -> bool:
 
 
 @contextlib.contextmanager
-def browser(viewport: tuple[int, int] = (1600, 900)) -> Iterator[object]:
-    """A fresh persistent chromium context (own user-data dir, removed afterwards)."""
+def browser(viewport: tuple[int, int] = (1600, 900), *, ignore_https_errors: bool = False) -> Iterator[object]:
+    """A fresh persistent chromium context (own user-data dir, removed afterwards); a test's own
+    self-signed certificate needs ignore_https_errors."""
     from playwright.sync_api import sync_playwright
 
     user_dir = tempfile.mkdtemp(prefix="aerotag-chromium-")
@@ -72,7 +73,7 @@ def browser(viewport: tuple[int, int] = (1600, 900)) -> Iterator[object]:
         with sync_playwright() as p:
             ctx = p.chromium.launch_persistent_context(
                 user_dir, executable_path=CHROMIUM, args=FLAGS, headless=True,
-                viewport={"width": viewport[0], "height": viewport[1]})
+                viewport={"width": viewport[0], "height": viewport[1]}, ignore_https_errors=ignore_https_errors)
             try:
                 yield ctx
             finally:
