@@ -19,6 +19,8 @@ DEFAULTS: dict[str, Any] = {
     "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_token": "", "tls_cert": "", "tls_key": "",
             "supervisor_port": -1, "rate_hz": 20.0,
             "jpeg_quality": 75, "video_width_px": 800, "scene_hz": 1.0},
+    # offline map rasters (docs/webview.md "Map"): .mbtiles files, {z}/{x}/{y} folders, orthophotos
+    "map": {"sources": [], "half_extent_m": 150.0, "size_px": 1024},
     "alerts": {"unknown_person_s": 10.0, "watch_offline": True, "fall": True, "dedupe_s": 5.0,
                "no_go_zones": []},
     "fusion": {"method": "aerotag", "posture_period_s": 0.5, "tag_ttl_s": 5.0},

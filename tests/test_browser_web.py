@@ -295,7 +295,7 @@ def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
         assert page.get_by_role("button", name="Land", exact=True).count() == 0
         page.locator("[role=dialog] input").fill("correct-horse-battery")
         page.get_by_role("button", name="Enter", exact=True).click()
-        page.get_by_role("button", name="Land", exact=True).wait_for(timeout=90_000)
+        page.get_by_text("Select person").wait_for(timeout=90_000)
         page.close()
     finally:
         st.stop()

@@ -32,6 +32,8 @@ from ui import panels
 from ui.controls import Controls
 from ui.model import PersonRow, en_to_geo
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
+from ui.map import MapLayer
+from ui.map_panel import MapPanel
 from ui.scene import SceneInput, SceneView
 from ui.tls import TlsFiles, TlsFront
 
@@ -127,7 +129,8 @@ class WebView:
                  emit: Emit | None = None, presence: Presence | None = None,
                  encoder: FrameEncoder | None = None, title: str = "AeroTag",
                  scene_hz: float = 1.0, control: ControlLease | None = None,
-                 tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None) -> None:
+                 tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None,
+                 map_layer: MapLayer | None = None) -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -149,6 +152,7 @@ class WebView:
         self._state = ViewState()
         self.server = None
         self.tls = tls
+        self.map_layer = map_layer or MapLayer()  # the offline map under every page (ui/map.py)
         self._front: TlsFront | None = None
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
@@ -266,13 +270,14 @@ class WebView:
                     asyncio.run_coroutine_threadsafe(conn.close(), self.server.get_event_loop())
 
     def _open_page(self, client, address: str) -> None:
-        if self.role == "pilot" and self.control.holder is None:
-            if self.control.claim_if_free(client.client_id, address):
-                self.audit(logging.INFO, "control: pilot@%s holds control (first pilot page while control was free)", address)
         page = Page(self, client, address)
         with self._lock:
             self.pages[client.client_id] = page
             state = self._state
+        # control only once the page is open, so whoever holds control has a page to act from
+        if self.role == "pilot" and self.control.holder is None:
+            if self.control.claim_if_free(client.client_id, address):
+                self.audit(logging.INFO, "control: pilot@%s holds control (first pilot page while control was free)", address)
         page.render(state, force=True)
 
     # -------------------------------------------------------------- control
@@ -411,6 +416,9 @@ class Page:
                     ack_all.on_click(lambda _e: self._ack_all())
                     self._ack_all_button = ack_all
             self.alerts = gui.add_html("")
+        with tabs.add_tab("Map"):
+            self.map = MapPanel(self, gui, view.map_layer, pilot=pilot,
+                                submit=(lambda i: view.submit(self, i)) if pilot else None)
         self.controls: Controls | None = None
         if pilot:
             with tabs.add_tab("Controls"):
@@ -655,5 +663,6 @@ class Page:
                 self._set_html("who", self.who, panels.presence_html(
                     visitors, me=(self.view.role, self.client.client_id),
                     in_control=holder.client_id if holder is not None else None))
+            self.map.render(vs, force=force)
             if self.live_3d.value and self._due("scene", self.view.scene_period_s, force):
                 self.scene.update(dataclasses.replace(vs.scene, selected=self.selected))

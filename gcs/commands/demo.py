@@ -16,6 +16,7 @@ summary line at exit gives frames, tracks and tags correct/total.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,6 +82,10 @@ async def _main(args: argparse.Namespace) -> int:
     except (ValueError, OSError, KeyError) as e:
         print(f"gcs demo: {e}")
         return 2
+    # the map under the demo: its field's generated orthophoto (scripts/make_demo_orthophoto.py)
+    demo_map = Path(__file__).resolve().parents[2] / "missions" / "maps" / f"{scenario.name}_field.jpg"
+    if not cfg.get("map", {}).get("sources") and demo_map.is_file():
+        cfg.setdefault("map", {})["sources"] = [str(demo_map)]
     # The vehicle starts at the scenario's origin and flies where the scenario puts the drone.
     from drivers.sim.vehicle import Wind
 

@@ -25,6 +25,7 @@ from collections import deque
 
 from fusion.types import PostureEstimate, StationState
 from ui.model import camera_from_vehicle, drone_pose_en, geo_to_en, people_rows, plan_geometry, watches_online
+from ui.map import MapLayer
 from ui.roles import ControlLease, ExposureError, Presence, role_secrets
 from ui.scene import SceneInput, TrailBook
 from ui.tls import TlsError, TlsFiles
@@ -131,7 +132,7 @@ def supervisor_port(cfg_web: dict, pilot_port: int) -> int:
     return pilot_port + 1 if p < 0 else p
 
 
-def start_views(cfg_web: dict, emit, on_audit=None) -> tuple[WebView, WebView]:
+def start_views(cfg_web: dict, emit, on_audit=None, cfg_map: dict | None = None) -> tuple[WebView, WebView]:
     """Start the pilot's and the supervisor's servers (raises ui.roles.ExposureError on unsafe settings,
     ui.tls.TlsError on an unusable certificate)."""
     presence, control = Presence(), ControlLease()  # both pages list the same people and holder
@@ -141,13 +142,16 @@ def start_views(cfg_web: dict, emit, on_audit=None) -> tuple[WebView, WebView]:
     tls = TlsFiles(secrets.tls_cert, secrets.tls_key) if secrets.tls else None
     host = str(cfg_web.get("host", "127.0.0.1"))
     scene_hz = float(cfg_web.get("scene_hz", 1.0))
+    cfg_map = cfg_map or {}
+    layer = MapLayer([str(p) for p in cfg_map.get("sources", [])], half_m=float(cfg_map.get("half_extent_m", 150.0)),
+                     size_px=int(cfg_map.get("size_px", 1024)))
     pilot = WebView(role="pilot", host=host, port=int(cfg_web.get("port", 8080)), token=secrets.pilot, emit=emit,
                     presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
-                    on_audit=on_audit)
+                    on_audit=on_audit, map_layer=layer)
     # validate both before binding anything
     supervisor = WebView(role="supervisor", host=host, port=0, token=secrets.supervisor, emit=emit,
                          presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
-                         on_audit=on_audit)
+                         on_audit=on_audit, map_layer=layer)
     pilot.start()
     supervisor.requested_port = supervisor_port(cfg_web, pilot.port)
     try:
@@ -175,7 +179,7 @@ async def web_stage(station) -> None:
         loop.call_soon_threadsafe(station.bus.publish, "control", line)
 
     try:
-        views = await asyncio.to_thread(start_views, cfg_web, emit, on_audit)
+        views = await asyncio.to_thread(start_views, cfg_web, emit, on_audit, station.cfg.get("map"))
     except (ExposureError, TlsError) as e:
         # a configuration error, not a crash to retry: say what to set and stop the station
         log.error("web view not started: %s", e)
