@@ -32,6 +32,7 @@ from ui import panels
 from ui.controls import Controls
 from ui.model import PersonRow, en_to_geo
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
+from ui.hud import HudModel, hud_html
 from ui.map import MapLayer
 from ui.map_panel import MapPanel
 from ui.scene import SceneInput, SceneView
@@ -153,6 +154,8 @@ class WebView:
         self.server = None
         self.tls = tls
         self.map_layer = map_layer or MapLayer()  # the offline map under every page (ui/map.py)
+        self.hud_model = HudModel()
+        self.hud_values = self.hud_model.update(VehicleState(), 0.0)
         self._front: TlsFront | None = None
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
@@ -324,6 +327,8 @@ class WebView:
 
     def render(self, vs: ViewState) -> None:
         """Push `vs` to every page (call from one thread at a steady rate)."""
+        # RADIO_STATUS's RSSI, where the vehicle link reports it
+        self.hud_values = self.hud_model.update(vs.vehicle, vs.now_s, getattr(vs.vehicle, "radio_rssi_pct", float("nan")))
         with self._lock:
             self._state = vs
             pages = list(self.pages.values())
@@ -387,6 +392,7 @@ class Page:
                 self.take.on_click(lambda _e: self._take_clicked())
             self.video = gui.add_image(np.zeros((36, 64, 3), np.uint8), label=None, format="jpeg")
             self.video._data = view.encoder.placeholder()
+            self.hud_panel = gui.add_html("")  # ui/hud.py: attitude, vertical speed, home, time, GPS, RSSI, battery
             # the pop-ups: here, under the video the pilot watches, never over the panels' tabs
             self.popups = gui.add_html("")
             self.hide_popups = gui.add_button("Hide pop-ups", color="gray", visible=False)
@@ -636,6 +642,7 @@ class Page:
                 age = None if vs.frame is None else vs.now_s - vs.frame.arrival_s
                 self._set_html("telemetry", self.telemetry, panels.telemetry_html(
                     vs.vehicle, video_fps=vs.video_fps, watches_online=vs.watches_online, frame_age_s=age))
+                self._set_html("hud", self.hud_panel, hud_html(self.view.hud_values))
             if self._due("people", self.PEOPLE_PERIOD_S, force):
                 self._set_html("people", self.people, panels.people_html(vs.rows, now_s=vs.now_s,
                                                                           selected=self.selected))
