@@ -321,7 +321,8 @@ class MavsdkVehicle:
             gps_satellites=s.get("gps_satellites", 0), home=s.get("home"),
             mission_current=s.get("mission_current", 0), mission_total=s.get("mission_total", 0),
             gimbal_pitch_deg=self._gimbal[0], gimbal_yaw_deg=self._gimbal[1],
-            link_lost_s=0.0 if self.connected else since)
+            link_lost_s=0.0 if self.connected else since,
+            radio_rssi_pct=s.get("rssi_pct", float("nan")) if self.connected else float("nan"))
 
     async def states(self, period_s: float = 0.1) -> AsyncIterator[VehicleState]:
         """The state, every `period_s` (telemetry comes at up to 10 Hz)."""
@@ -342,6 +343,7 @@ class MavsdkVehicle:
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.camera import CameraAsync
         from mavsdk.asyncio.plugins.gimbal import GimbalAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
         from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
         from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -349,7 +351,8 @@ class MavsdkVehicle:
         sysm = self._system
         self._plugins = {"telemetry": TelemetryAsync(sysm), "action": ActionAsync(sysm),
                          "mission": MissionRawAsync(sysm), "gimbal": GimbalAsync(sysm),
-                         "camera": CameraAsync(sysm), "param": ParamAsync(sysm)}
+                         "camera": CameraAsync(sysm), "param": ParamAsync(sysm),
+                         "direct": MavlinkDirectAsync(sysm)}
         tel = self._plugins["telemetry"]
         s = self._s
 
@@ -390,7 +393,17 @@ class MavsdkVehicle:
                 if not q.full():
                     q.put_nowait(text)
 
+        def radio_status():  # the telemetry plugin has no RADIO_STATUS: read the message itself
+            return self._plugins["direct"].subscribe_message("RADIO_STATUS")
+
+        def on_radio(m):
+            import json
+
+            rssi = int(json.loads(m.fields_json or "{}").get("rssi", 255))
+            s["rssi_pct"] = float("nan") if rssi == 255 else rssi / 254 * 100  # 255: not known
+
         streams = [
+            (radio_status, on_radio),
             (tel.subscribe_position, on_position), (tel.subscribe_home, on_home),
             (tel.subscribe_attitude_euler, on_attitude), (tel.subscribe_velocity_ned, on_velocity),
             (tel.subscribe_gps_info, on_gps), (tel.subscribe_battery, on_battery),

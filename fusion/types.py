@@ -67,6 +67,7 @@ class VehicleState:
     gimbal_pitch_deg: float = 0.0
     gimbal_yaw_deg: float = 0.0  # relative to the vehicle's heading
     link_lost_s: float = 0.0  # seconds since the last heartbeat when the link is down
+    radio_rssi_pct: float = float("nan")  # RADIO_STATUS rssi (0-254 scale) as %, NaN when not reported
 
     @property
     def ground_speed_m_s(self) -> float:

@@ -76,3 +76,20 @@ def test_attitude_indicator_rolls_and_pitches():
     svg = attitude_svg(20.0, 10.0)
     assert "rotate(-20.0" in svg and "data-pitch='10.0'" in svg
     assert "rotate(0.0" in attitude_svg(float("nan"), float("nan"))  # no attitude yet: level, not a crash
+
+
+def test_the_simulated_vehicle_reports_radio_rssi_and_the_link_reads_it():
+    """RADIO_STATUS over real MAVLink: SimVehicle sends it, MAVSDK's link turns it into a percentage
+    that fades with the distance from home."""
+    from _vehicle_harness import Pair, wait_until
+
+    pair = Pair()
+    try:
+        wait_until(lambda: math.isfinite(pair.link.state.radio_rssi_pct), "a radio RSSI from the vehicle",
+                   timeout_s=20)
+        assert pair.link.state.radio_rssi_pct == pytest.approx(100.0, abs=1.0)  # at home
+        pair.sim.e, pair.sim.n = 1200.0, 0.0  # far out: 1.2 km of the ~2 km range
+        wait_until(lambda: pair.link.state.radio_rssi_pct < 50, "the RSSI to fade", timeout_s=20)
+        assert pair.link.state.radio_rssi_pct == pytest.approx(40.0, abs=2.0)
+    finally:
+        pair.close()

@@ -583,6 +583,15 @@ class SimVehicle:
                 ms, 0, GIMBAL_COMP, *self.g_primary, *self.g_secondary))
         if self._due("home", 1.0) and not self.faults.gps_lost:
             self._send_home()
+        if self._due("radio", 1.0):
+            self._send(ap, ap.mav.radio_status_encode(*self.radio_status()))
+
+    def radio_status(self) -> tuple[int, int, int, int, int, int, int]:
+        """RADIO_STATUS fields (rssi, remrssi, txbuf, noise, remnoise, rxerrors, fixed), as a SiK radio
+        reports them on 0-254: the signal fades with the distance from home over a ~2 km range."""
+        d = math.hypot(self.e, self.n)
+        rssi = int(round(254 * max(0.05, 1.0 - d / 2000.0)))
+        return rssi, rssi, 100, 40, 40, 0, 0
 
     def _gimbal_manager_comp(self) -> _Component:
         return self._ap  # PX4 runs the gimbal manager in the autopilot
