@@ -325,3 +325,51 @@ def test_https_page_in_chromium(tmp_path):
             assert page.evaluate("location.protocol") == "https:"
     finally:
         st.stop()
+
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+DEMO_MAP = Path(__file__).resolve().parent.parent / "missions" / "maps" / "demo_field.jpg"
+
+
+def test_map_hud_and_click_to_act_in_chromium(ctx):
+    """The HUD under the video, the Map tab on the demo's orthophoto, and a click on the 3D ground that
+    becomes a goto after the dialog; the screenshots are docs/webview-*.png."""
+    st = syn.StationThread(make_station(f'map.sources=["{DEMO_MAP}"]')).start()
+    try:
+        log = st.station.resources["intents"]
+        page = B.open_page(ctx, urls(st)["pilot"])
+        B.take_control(page)
+        page.locator("[data-aerotag=hud] [data-aerotag=attitude]").wait_for(timeout=60_000)
+        assert page.locator("[data-aerotag=hud-battery]").count() == 1
+        B.wait_streaming(page, min_fps=3)
+        B.dismiss_toasts(page)
+        page.screenshot(path=str(DOCS / "webview-pilot.png"))
+        page.get_by_role("tab", name="Map").click()
+        page.locator("[data-aerotag=map-info]").get_by_text("demo_field.jpg").wait_for(timeout=60_000)
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(DOCS / "webview-map.png"))
+        # the 3D view straight down on the origin, then a click on the ground between the panels
+        view = st.station.resources["web"]["pilot"]
+        (mine,) = [p for p in view.pages.values() if view.control.holds(p.client.client_id)]
+        mine.client.camera.up_direction = (0.0, 1.0, 0.0)
+        mine.client.camera.position = (0.0, -0.01, 60.0)
+        mine.client.camera.look_at = (0.0, 0.0, 0.0)
+        page.get_by_text("Click on the map to act").click()
+        page.wait_for_timeout(1500)
+        n0 = len(log)
+        page.mouse.click(780, 400)
+        page.get_by_text("On the map").wait_for(timeout=30_000)
+        page.screenshot(path=str(DOCS / "webview-click.png"))
+        page.get_by_role("button", name="Go here", exact=True).click()
+        poll(page, lambda: any(i.name == "goto" for i in log[n0:]), timeout_s=20)
+        (goto,) = [i for i in log[n0:] if i.name == "goto"]
+        assert abs(goto.args["east_m"]) < 60 and abs(goto.args["north_m"]) < 60
+        assert 47.39 < goto.args["latitude_deg"] < 47.40 and goto.args["relative_altitude_m"] >= 2
+        page.close()
+        sup = B.open_page(ctx, urls(st)["supervisor"])
+        sup.get_by_role("tab", name="Map").click()
+        assert sup.get_by_text("Click on the map to act").count() == 0  # the supervisor cannot act
+        sup.locator("[data-aerotag=hud]").wait_for(timeout=30_000)
+        sup.close()
+    finally:
+        st.stop()

@@ -163,11 +163,12 @@ class MapRenderer:
                 cv2.circle(img, tuple(int(v) for v in p), 6, MISSION_RGB, -1, cv2.LINE_AA)
                 cv2.putText(img, str(i), (int(p[0]) + 7, int(p[1]) - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                             MISSION_RGB, 1, cv2.LINE_AA)
+        # trails: thin, not anti-aliased, points under a pixel apart merged (an hour is 7200 points)
         if len(drone_trail) >= 2:
-            cv2.polylines(img, [px(drone_trail)], False, TRAIL_RGB, 1, cv2.LINE_AA)
-        for key, trail in s.trails.items():
-            if len(trail) >= 2:
-                cv2.polylines(img, [px(trail)], False, (200, 200, 200), 1, cv2.LINE_AA)
+            cv2.polylines(img, [_thin(px(drone_trail))], False, TRAIL_RGB, 1, cv2.LINE_8)
+        people_trails = [_thin(px(t)) for t in s.trails.values() if len(t) >= 2]
+        if people_trails:
+            cv2.polylines(img, people_trails, False, (200, 200, 200), 1, cv2.LINE_8)
         if footprint:
             cv2.polylines(img, [px(footprint)], True, FOOTPRINT_RGB, 1, cv2.LINE_AA)
         if s.home_en_m is not None:
@@ -175,19 +176,23 @@ class MapRenderer:
             cv2.circle(img, (int(x), int(y)), 9, (255, 255, 255), 2, cv2.LINE_AA)
             cv2.putText(img, "H", (int(x) - 5, int(y) + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
                         cv2.LINE_AA)
-        for r in s.people:
-            g = r.ground_en_m
-            if g is None or not all(np.isfinite(g)):
-                continue
-            x, y = (int(v) for v in px([g])[0])
-            if not (-20 <= x <= w + 20 and -20 <= y <= h + 20):
-                continue
-            colour = RGB.get(r.state, RGB["out_of_view"])
-            cv2.circle(img, (x, y), 5, colour, -1, cv2.LINE_AA)
-            if s.selected == r.key:
-                cv2.circle(img, (x, y), 9, SELECTED_RGB, 2, cv2.LINE_AA)
-            label = "UNKNOWN" if r.state == "unknown" else (r.watch_id or r.key)
-            cv2.putText(img, label, (x + 7, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+        pts = [(r, g) for r in s.people if (g := r.ground_en_m) is not None and all(np.isfinite(g))]
+        if pts:
+            xy = px([g for _r, g in pts])
+            inside = (xy[:, 0] >= -20) & (xy[:, 0] <= w + 20) & (xy[:, 1] >= -20) & (xy[:, 1] <= h + 20)
+            # a crowd's labels would cover the map: then only the selected person's and the unknowns'
+            crowd = int(inside.sum()) > 40
+            for (r, _g), (x, y), ok in zip(pts, xy.tolist(), inside):
+                if not ok:
+                    continue
+                colour = RGB.get(r.state, RGB["out_of_view"])
+                cv2.circle(img, (x, y), 5, colour, -1, cv2.LINE_8)
+                if s.selected == r.key:
+                    cv2.circle(img, (x, y), 9, SELECTED_RGB, 2, cv2.LINE_AA)
+                if crowd and s.selected != r.key and r.state != "unknown":
+                    continue
+                label = "UNKNOWN" if r.state == "unknown" else (r.watch_id or r.key)
+                cv2.putText(img, label, (x + 7, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_8)
         if s.drone_enu_m is not None and all(math.isfinite(v) for v in s.drone_enu_m):
             x, y = px([s.drone_enu_m[:2]])[0]
             hd = math.radians(heading_deg if heading_deg is not None and math.isfinite(heading_deg)
@@ -207,6 +212,15 @@ class MapRenderer:
             cv2.putText(img, "NO MAP: see the message below", (12, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
                         (255, 80, 80), 1, cv2.LINE_AA)
         return img
+
+
+def _thin(p: np.ndarray) -> np.ndarray:
+    """Drop points that stay within the same pixel as the previous one kept (vectorised: adjacent only)."""
+    if len(p) < 3:
+        return p
+    keep = np.ones(len(p), bool)
+    keep[1:] = np.any(p[1:] != p[:-1], axis=1)
+    return np.ascontiguousarray(p[keep])
 
 
 def _nice(x: float) -> float:

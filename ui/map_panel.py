@@ -52,6 +52,7 @@ class MapPanel:
         self._ground_for = None
         self._last = -1e9
         self._modal = None
+        self._key = None
         self.image = gui.add_image(np.zeros((48, 64, 3), np.uint8), label=None, format="jpeg", jpeg_quality=80)
         self.zoom = gui.add_button_group("Zoom", options=("-", "+"))
         self.zoom.on_click(lambda e: self._zoom(e.target.value if hasattr(e.target, "value") else "+"))
@@ -90,6 +91,14 @@ class MapPanel:
         self.layer.note_drone(s.drone_enu_m)
         if self.follow.value and s.drone_enu_m is not None and all(math.isfinite(v) for v in s.drone_enu_m[:2]):
             self.center = (float(s.drone_enu_m[0]), float(s.drone_enu_m[1]))
+        # nothing moved: send nothing (every image is a decode on the browser's main thread, the video's)
+        key = (id(base), self.center, self.span_m, s.drone_enu_m and tuple(round(v, 1) for v in s.drone_enu_m),
+               round(vs.vehicle.heading_deg), s.selected,
+               tuple((r.key, r.state, r.ground_en_m and tuple(round(v, 1) for v in r.ground_en_m)) for r in s.people),
+               len(self.layer.drone_trail), len(s.mission_enu_m), len(s.no_go_zones_en_m), s.home_en_m)
+        if key == self._key and not force:
+            return
+        self._key = key
         img = self.renderer.render(base, s, center_en=self.center, span_m=self.span_m,
                                    heading_deg=vs.vehicle.heading_deg, drone_trail=self.layer.trail(),
                                    footprint=camera_footprint(s))
