@@ -24,7 +24,8 @@ from ui.model import en_to_geo
 
 log = logging.getLogger("ui.map")
 
-PERIOD_S = 0.5  # the 2D map's refresh (a JPEG per page)
+PERIOD_S = 1.0  # the 2D map's refresh (a JPEG per page, only when something on it moved)
+GROUND_PX = 512  # the 3D ground's texture: software WebGL uploads it on the page's main thread
 ZOOMS_M = (25.0, 50.0, 100.0, 200.0, 400.0)
 
 
@@ -113,7 +114,11 @@ class MapPanel:
             self.info.content = info
         if base is not self._ground_for and vs.origin is not None:
             self._ground_for = base
-            self.page.client.scene.add_image("/map/ground", base.image, 2 * base.half_m, 2 * base.half_m,
+            import cv2
+
+            tex = cv2.resize(base.image, (GROUND_PX, GROUND_PX), interpolation=cv2.INTER_AREA) \
+                if base.image.shape[0] > GROUND_PX else base.image
+            self.page.client.scene.add_image("/map/ground", tex, 2 * base.half_m, 2 * base.half_m,
                                              format="jpeg", jpeg_quality=80, position=(0.0, 0.0, -0.03),
                                              cast_shadow=False, receive_shadow=False)
 
