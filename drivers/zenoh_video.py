@@ -233,6 +233,7 @@ class ZenohVideoSource:
         self._closed = False
         self._handles: list[Any] = []
         self._thread = threading.Thread(target=self._decode_loop, name=f"video-{drone_id}", daemon=True)
+        self.on_encoded: Callable[[vp.EncodedFrame], None] | None = None  # called on Zenoh's thread
 
     def start(self) -> "ZenohVideoSource":
         s = self.session
@@ -407,6 +408,12 @@ class ZenohVideoSource:
                 self._pending.append(_Gap())
             self._pending.append(f)
             self._cond.notify_all()
+        tap = self.on_encoded
+        if tap is not None:  # the frame as it arrived, in order (the raw-video recorder)
+            try:
+                tap(f)
+            except Exception:
+                log.exception("the encoded-frame tap failed")
 
     # ------------------------------------------------------------ the decoder thread
 

@@ -32,7 +32,8 @@ DEFAULTS: dict[str, Any] = {
     # prefix, tracker parameter overrides, fusion.detect.DetectorConfig fields
     "perception": {"pose": "lightning", "threads": 2, "id_prefix": "", "tracker_params": {},
                    "detector": {}},
-    "record": {"dir": "", "retention_days": 0, "jpeg_quality": 85, "video_width_px": 0},
+    "record": {"dir": "", "retention_days": 0, "jpeg_quality": 85, "video_width_px": 0,
+               "raw_video": True},  # the drone's H.264 as it came, video_raw.mp4 (no re-encoding)
 }
 
 

@@ -23,6 +23,13 @@ async def zenoh_video_stage(station) -> None:
     drone_id = station.cfg.get("zenoh", {}).get("drone_id", "drone1")
     source = ZenohVideoSource(session, drone_id, clock=station.clock.now).start()
     station.resources["zenoh_video"] = source
+    raw = None
+    rec = station.resources.get("recorder")
+    if rec is not None and station.cfg.get("record", {}).get("raw_video", True):
+        from gcs.recording.raw_video import RawVideoRecorder  # the drone's H.264 as MP4, not re-encoded
+
+        raw = RawVideoRecorder(rec.path, fps_hint=float(station.cfg.get("video", {}).get("fps", 15.0)))
+        source.on_encoded = raw.put
     was_connected, last_stats = False, 0.0
     try:
         while not station.stopping:
@@ -44,7 +51,10 @@ async def zenoh_video_stage(station) -> None:
                 was_connected = connected
     finally:
         station.state.stats["video"] = source.link_stats
+        source.on_encoded = None
         source.close()
+        if raw is not None:
+            raw.close()
         station.resources.pop("zenoh_video", None)
         release_session(station)
 
