@@ -119,3 +119,24 @@ def test_the_station_records_the_drones_h264_into_the_mission_folder(tmp_path):
         st = c.streams.video[0]
         assert (st.codec_context.name, st.codec_context.width, st.codec_context.height) == ("h264", 320, 240)
         assert sum(1 for _ in c.decode(st)) >= 10
+
+
+@pytest.mark.browser
+def test_chromium_plays_the_recorded_mp4(tmp_path):
+    from gcs.lab.benchmarks import _browser as B
+
+    if not B.chromium_available():
+        pytest.skip("needs Debian chromium (make sysdeps)")
+    rec = RawVideoRecorder(tmp_path)
+    for f in _stream(45):
+        rec.put(f)
+    rec.close()
+    (tmp_path / "play.html").write_text("<video id=v src='video_raw.mp4' muted autoplay></video>")
+    with B.browser() as ctx:
+        page = ctx.new_page()
+        page.goto((tmp_path / "play.html").as_uri())
+        page.wait_for_function("() => { const v = document.getElementById('v');"
+                               " return v.readyState >= 2 && v.currentTime > 0.5 || v.ended; }", timeout=60_000)
+        w, h, err = page.evaluate("() => { const v = document.getElementById('v');"
+                                  " return [v.videoWidth, v.videoHeight, v.error && v.error.code]; }")
+    assert (w, h, err) == (160, 96, None)
