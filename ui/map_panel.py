@@ -42,6 +42,13 @@ def ground_hit(ray_origin, ray_direction) -> tuple[float, float] | None:
     return float(o[0] + k * d[0]), float(o[1] + k * d[1])
 
 
+def _rounded(v, digits: int = 1) -> tuple | None:
+    """A position as a hashable key (tuples, lists or numpy arrays; None stays None)."""
+    if v is None:
+        return None
+    return tuple(round(float(x), digits) if math.isfinite(float(x)) else None for x in v)
+
+
 class MapPanel:
     def __init__(self, page, gui, layer: MapLayer, *, pilot: bool,
                  submit: Callable[[Intent], bool] | None = None) -> None:
@@ -93,10 +100,9 @@ class MapPanel:
         if self.follow.value and s.drone_enu_m is not None and all(math.isfinite(v) for v in s.drone_enu_m[:2]):
             self.center = (float(s.drone_enu_m[0]), float(s.drone_enu_m[1]))
         # nothing moved: send nothing (every image is a decode on the browser's main thread, the video's)
-        key = (id(base), self.center, self.span_m, s.drone_enu_m and tuple(round(v, 1) for v in s.drone_enu_m),
-               round(vs.vehicle.heading_deg), s.selected,
-               tuple((r.key, r.state, r.ground_en_m and tuple(round(v, 1) for v in r.ground_en_m)) for r in s.people),
-               len(self.layer.drone_trail), len(s.mission_enu_m), len(s.no_go_zones_en_m), s.home_en_m)
+        key = (id(base), self.center, self.span_m, _rounded(s.drone_enu_m), _rounded([vs.vehicle.heading_deg], 0),
+               s.selected, tuple((r.key, r.state, _rounded(r.ground_en_m)) for r in s.people),
+               len(self.layer.drone_trail), len(s.mission_enu_m), len(s.no_go_zones_en_m), _rounded(s.home_en_m))
         if key == self._key and not force:
             return
         self._key = key
