@@ -28,6 +28,7 @@ ITEMS = {
     "alert": (Alert(1.0, "fall", "a person fell", "v1"), "alerts"),
     "alert_ack": (Alert(1.0, "fall", "", "v1", id=1, acknowledged_s=2.0, acknowledged_by="pilot"), "acks"),
     "intent": (Intent("follow", {"track": "v1"}), "actions"),
+    "control": ("control: REFUSED takeoff {} from pilot@127.0.0.1:5000: not in control", "events"),
 }
 
 
