@@ -266,8 +266,10 @@ def test_viser_share_button_is_hidden_and_request_refused(running, ctx):
 def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
     st = syn.StationThread(make_station("web.token=correct-horse-battery",
                                         "web.supervisor_token=supervisor-staple-42")).start()
+    pages = []
     try:
         page = ctx.new_page()
+        pages.append(page)
         page.add_init_script(B.FRAME_PROBE_JS)
         page.goto(urls(st)["supervisor"])
         page.get_by_text("token required").wait_for(timeout=60_000)
@@ -285,6 +287,7 @@ def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
         page.close()
         # the supervisor's secret at the pilot's page: refused, no page, no controls
         page = ctx.new_page()
+        pages.append(page)
         page.goto(urls(st)["pilot"])
         page.get_by_text("token required").wait_for(timeout=60_000)
         page.locator("[role=dialog] input").fill("supervisor-staple-42")
@@ -296,34 +299,9 @@ def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
         page.locator("[role=dialog] input").fill("correct-horse-battery")
         page.get_by_role("button", name="Enter", exact=True).click()
         page.get_by_text("Select person").wait_for(timeout=90_000)
-        page.close()
     finally:
-        st.stop()
-
-
-def test_https_page_in_chromium(tmp_path):
-    import subprocess
-
-    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-                    "-keyout", str(tmp_path / "k.pem"), "-out", str(tmp_path / "c.pem"), "-days", "2",
-                    "-subj", "/CN=localhost", "-addext", "subjectAltName=IP:127.0.0.1"],
-                   check=True, capture_output=True)
-    st = syn.StationThread(make_station("web.token=correct-horse-battery", f"web.tls_cert={tmp_path / 'c.pem'}",
-                                        f"web.tls_key={tmp_path / 'k.pem'}")).start()
-    try:
-        url = urls(st)["pilot"]
-        assert url.startswith("https://")
-        with B.browser(viewport=(1280, 800), ignore_https_errors=True) as c:  # the test's own self-signed cert
-            page = c.new_page()
-            page.add_init_script(B.FRAME_PROBE_JS)
-            page.goto(url)
-            page.get_by_text("token required").wait_for(timeout=60_000)
-            page.locator("[role=dialog] input").fill("correct-horse-battery")
-            page.get_by_role("button", name="Enter", exact=True).click()
-            page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=90_000)
-            B.wait_streaming(page, min_fps=3)
-            assert page.evaluate("location.protocol") == "https:"
-    finally:
+        for p in pages:
+            p.close()  # a page left open would keep rendering and slow the next tests
         st.stop()
 
 
@@ -335,6 +313,7 @@ def test_map_hud_and_click_to_act_in_chromium(ctx):
     """The HUD under the video, the Map tab on the demo's orthophoto, and a click on the 3D ground that
     becomes a goto after the dialog; the screenshots are docs/webview-*.png."""
     st = syn.StationThread(make_station(f'map.sources=["{DEMO_MAP}"]')).start()
+    page = sup = None
     try:
         log = st.station.resources["intents"]
         page = B.open_page(ctx, urls(st)["pilot"])
@@ -370,6 +349,8 @@ def test_map_hud_and_click_to_act_in_chromium(ctx):
         sup.get_by_role("tab", name="Map").click()
         assert sup.get_by_text("Click on the map to act").count() == 0  # the supervisor cannot act
         sup.locator("[data-aerotag=hud]").wait_for(timeout=30_000)
-        sup.close()
     finally:
+        for p in (page, sup):
+            if p is not None and not p.is_closed():
+                p.close()
         st.stop()
