@@ -68,6 +68,10 @@ def load_base(sources: Sequence[str], origin: GeoPoint, *, half_m: float = 150.0
     except MapError as e:
         log.error("map not drawn: %s", e)
         return plain_base(half_m, error=str(e), origin=origin)
+    # where the user's rasters have no pixels, the plain ground: the overlays stay readable there
+    empty = ~img.any(axis=2)
+    if empty.any():
+        img[empty] = plain_base(half_m, size_px).image[empty]
     return MapBase(img, half_m, origin, tuple(str(s) for s in sources))
 
 
