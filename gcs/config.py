@@ -27,8 +27,11 @@ DEFAULTS: dict[str, Any] = {
     "ground": {"source": "telemetry", "markers": "", "dictionary": "DICT_4X4_50"},
     "camera": {"mount": "gimbal", "mount_pitch_deg": -90.0, "mount_yaw_deg": 0.0, "mount_up_m": 0.2,
                "calibration": "", "max_gap_s": 1.0, "max_hold_s": 0.25},
-    "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_port": -1, "rate_hz": 20.0,
+    "web": {"host": "127.0.0.1", "port": 8080, "token": "", "supervisor_token": "", "tls_cert": "", "tls_key": "",
+            "supervisor_port": -1, "rate_hz": 20.0,
             "jpeg_quality": 75, "video_width_px": 800, "scene_hz": 1.0},
+    # offline map rasters (docs/webview.md "Map"): .mbtiles files, {z}/{x}/{y} folders, orthophotos
+    "map": {"sources": [], "half_extent_m": 150.0, "size_px": 1024},
     "alerts": {"unknown_person_s": 10.0, "watch_offline": True, "fall": True, "dedupe_s": 5.0,
                "no_go_zones": []},
     "fusion": {"method": "aerotag", "posture_period_s": 0.5, "tag_ttl_s": 5.0},
@@ -40,7 +43,8 @@ DEFAULTS: dict[str, Any] = {
     # prefix, tracker parameter overrides, fusion.detect.DetectorConfig fields
     "perception": {"pose": "lightning", "threads": 2, "id_prefix": "", "tracker_params": {},
                    "detector": {}},
-    "record": {"dir": "", "retention_days": 0, "jpeg_quality": 85, "video_width_px": 0},
+    "record": {"dir": "", "retention_days": 0, "jpeg_quality": 85, "video_width_px": 0,
+               "raw_video": True},  # the drone's H.264 as it came, video_raw.mp4 (no re-encoding)
 }
 
 

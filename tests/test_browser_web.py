@@ -263,10 +263,13 @@ def test_viser_share_button_is_hidden_and_request_refused(running, ctx):
     page.close()
 
 
-def test_token_gates_the_page(ctx):
-    st = syn.StationThread(make_station("web.token=correct-horse-battery")).start()
+def test_token_gates_the_page_and_each_role_has_its_own_secret(ctx):
+    st = syn.StationThread(make_station("web.token=correct-horse-battery",
+                                        "web.supervisor_token=supervisor-staple-42")).start()
+    pages = []
     try:
         page = ctx.new_page()
+        pages.append(page)
         page.add_init_script(B.FRAME_PROBE_JS)
         page.goto(urls(st)["supervisor"])
         page.get_by_text("token required").wait_for(timeout=60_000)
@@ -277,10 +280,77 @@ def test_token_gates_the_page(ctx):
         page.get_by_role("button", name="Enter", exact=True).click()
         page.get_by_text("Access refused").wait_for()
         assert page.locator("[data-aerotag=people]").count() == 0
-        page.locator("[role=dialog] input").fill("correct-horse-battery")
+        page.locator("[role=dialog] input").fill("supervisor-staple-42")
         page.get_by_role("button", name="Enter", exact=True).click()
-        page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=20_000)
+        page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=90_000)
         page.screenshot(path=str(ARTIFACTS / "browser_token.png"))
         page.close()
+        # the supervisor's secret at the pilot's page: refused, no page, no controls
+        page = ctx.new_page()
+        pages.append(page)
+        page.goto(urls(st)["pilot"])
+        page.get_by_text("token required").wait_for(timeout=60_000)
+        page.locator("[role=dialog] input").fill("supervisor-staple-42")
+        page.get_by_role("button", name="Enter", exact=True).click()
+        page.get_by_text("Access refused").wait_for()
+        page.wait_for_timeout(1000)
+        assert page.locator("[data-aerotag=people]").count() == 0
+        assert page.get_by_role("button", name="Land", exact=True).count() == 0
+        page.locator("[role=dialog] input").fill("correct-horse-battery")
+        page.get_by_role("button", name="Enter", exact=True).click()
+        page.get_by_text("Select person").wait_for(timeout=90_000)
     finally:
+        for p in pages:
+            p.close()  # a page left open would keep rendering and slow the next tests
+        st.stop()
+
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+DEMO_MAP = Path(__file__).resolve().parent.parent / "missions" / "maps" / "demo_field.jpg"
+
+
+def test_map_hud_and_click_to_act_in_chromium(ctx):
+    """The HUD under the video, the Map tab on the demo's orthophoto, and a click on the 3D ground that
+    becomes a goto after the dialog; the screenshots are docs/webview-*.png."""
+    st = syn.StationThread(make_station(f'map.sources=["{DEMO_MAP}"]')).start()
+    page = sup = None
+    try:
+        log = st.station.resources["intents"]
+        page = B.open_page(ctx, urls(st)["pilot"])
+        B.take_control(page)
+        page.locator("[data-aerotag=hud] [data-aerotag=attitude]").wait_for(timeout=60_000)
+        assert page.locator("[data-aerotag=hud-battery]").count() == 1
+        B.wait_streaming(page, min_fps=3)
+        B.dismiss_toasts(page)
+        page.screenshot(path=str(DOCS / "webview-pilot.png"))
+        page.get_by_role("tab", name="Map").click()
+        page.locator("[data-aerotag=map-info]").get_by_text("demo_field.jpg").wait_for(timeout=60_000)
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(DOCS / "webview-map.png"))
+        # the 3D view straight down on the origin, then a click on the ground between the panels
+        view = st.station.resources["web"]["pilot"]
+        (mine,) = [p for p in view.pages.values() if view.control.holds(p.client.client_id)]
+        mine.client.camera.up_direction = (0.0, 1.0, 0.0)
+        mine.client.camera.position = (0.0, -0.01, 60.0)
+        mine.client.camera.look_at = (0.0, 0.0, 0.0)
+        page.get_by_text("Click on the map to act").click()
+        page.wait_for_timeout(1500)
+        n0 = len(log)
+        page.mouse.click(780, 400)
+        page.get_by_text("On the map").wait_for(timeout=30_000)
+        page.screenshot(path=str(DOCS / "webview-click.png"))
+        page.get_by_role("button", name="Go here", exact=True).click()
+        poll(page, lambda: any(i.name == "goto" for i in log[n0:]), timeout_s=20)
+        (goto,) = [i for i in log[n0:] if i.name == "goto"]
+        assert abs(goto.args["east_m"]) < 60 and abs(goto.args["north_m"]) < 60
+        assert 47.39 < goto.args["latitude_deg"] < 47.40 and goto.args["relative_altitude_m"] >= 2
+        page.close()
+        sup = B.open_page(ctx, urls(st)["supervisor"])
+        sup.get_by_role("tab", name="Map").click()
+        assert sup.get_by_text("Click on the map to act").count() == 0  # the supervisor cannot act
+        sup.locator("[data-aerotag=hud]").wait_for(timeout=30_000)
+    finally:
+        for p in (page, sup):
+            if p is not None and not p.is_closed():
+                p.close()
         st.stop()
