@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fusion.identity import VideoObs, WatchObs, make_matcher
+from fusion.identity_family import persistent_postures, run_errors
 from fusion.types import POSTURES
 
 WALK = POSTURES.index("walk")
@@ -38,6 +39,8 @@ class SimSetting:
     duration_s: float = 300.0
     step_s: float = 1.0
     dwell_s: tuple[int, int] = (1, 5)
+    short_dwell_s: tuple[float, float] | None = None  # set: dwell_s is stand/walk's, this jump/fall's
+    error_run_s: float = 0.0  # > step_s: posture errors come in runs of this mean length
     split_noise: bool = False  # noise on both sides (p/2 each) instead of the watch side only
     no_watch_frac: float = 0.0
     absent_watches: int = 0
@@ -81,7 +84,9 @@ def _postures(rng, n_steps: int, dwell: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def _corrupt(rng, labels: np.ndarray, p: float) -> np.ndarray:
+def _corrupt(rng, labels: np.ndarray, p: float, run_steps: float = 1.0) -> np.ndarray:
+    if run_steps > 1.0:
+        return run_errors(rng, labels, p, run_steps)
     flip = rng.random(len(labels)) < p
     out = labels.copy()
     out[flip] = (labels[flip] + rng.integers(1, len(POSTURES), flip.sum())) % len(POSTURES)
@@ -129,7 +134,9 @@ def simulate(s: SimSetting, seed: int) -> SimRun:
     rng = np.random.default_rng(seed)
     n_steps = int(round(s.duration_s / s.step_s))
     n_people = s.n_persons + s.absent_watches  # the absent ones are never in view
-    true = np.stack([_postures(rng, n_steps, s.dwell_s) for _ in range(n_people)])
+    true = np.stack([_postures(rng, n_steps, s.dwell_s) if s.short_dwell_s is None else
+                     persistent_postures(rng, n_steps, s.step_s, s.dwell_s, s.short_dwell_s)
+                     for _ in range(n_people)])
     area = s.area_m if s.area_m is not None else math.sqrt(90.0 * s.n_persons)
     walks = [_walk(rng, true[i], area, s.step_s) for i in range(n_people)]
     n_without = int(round(s.no_watch_frac * s.n_persons))
@@ -140,7 +147,7 @@ def simulate(s: SimSetting, seed: int) -> SimRun:
         person_watch[int(person)] = wid
     p_video = s.noise / 2 if s.split_noise else 0.0
     p_watch = s.noise / 2 if s.split_noise else s.noise
-    video_lab = np.stack([_corrupt(rng, true[i], p_video) for i in range(n_people)])
+    video_lab = np.stack([_corrupt(rng, true[i], p_video, s.error_run_s / s.step_s) for i in range(n_people)])
     events: list[tuple[float, int, object]] = []
     truth: dict[tuple[float, str], int] = {}
 
@@ -204,7 +211,7 @@ def simulate(s: SimSetting, seed: int) -> SimRun:
         tw = np.arange(n_steps) * s.step_s + phase + off
         ts = (tw - off) / (1 + drift)  # the station time each watch sample describes
         idx = np.clip(np.floor(ts / s.step_s + 1e-9).astype(int), 0, n_steps - 1)
-        lab = _corrupt(rng, true[person, idx], p_watch)
+        lab = _corrupt(rng, true[person, idx], p_watch, s.error_run_s / s.step_s)
         for j in range(n_steps):
             kw = {}
             if s.motion:
