@@ -26,6 +26,7 @@ from fusion.types import POSTURE_LABELS, POSTURES, Tag
 # name -> "module:Class"; imported on demand so one method's dependencies never load another's.
 METHODS: dict[str, str] = {
     "aerotag": "fusion.methods.aerotag:AeroTagMatcher",
+    "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",
 }

@@ -431,6 +431,17 @@ class AeroTagMatcher(StepMatcher):
             lr[miss_v] = 1.0
         return lr.reshape(len(pvn), nw, nl)
 
+    def _step_lr(self, step: list[VideoObs], rows: np.ndarray, pv: np.ndarray, pw: np.ndarray,
+                 pi: np.ndarray) -> np.ndarray:
+        """(a, W, L) posture likelihood ratios of a settled step (a subclass may keep state)."""
+        return self._posture_lr(pv / pi, pw)
+
+    def _provisional_lr(self, obs: list[VideoObs], rows: np.ndarray, pw: np.ndarray, lag: np.ndarray,
+                        pi: np.ndarray) -> np.ndarray:
+        """(m, W) posture likelihood ratios of a step not yet settled, each pair at its lag cell."""
+        full = self._posture_lr(self._posture_matrix(obs) / pi, pw)
+        return np.take_along_axis(full, lag[..., None], axis=-1)[..., 0]
+
     def _heading_log_lr(self, hv: np.ndarray, hw: np.ndarray, rows_m: np.ndarray, *, learn: bool) -> np.ndarray:
         """(m, W) tempered motion log-likelihood ratios: a walking track's direction hv (m,) against
         each watch's compass hw (m, W) at the pair's lag; 0 where either is missing.
@@ -506,8 +517,7 @@ class AeroTagMatcher(StepMatcher):
                 sub = [o for _, o in mine]
                 lag = lag_map[idx]
                 pw = self._watch_vectors(t_p)
-                full = self._posture_lr(self._posture_matrix(sub) / pi, pw)
-                lr = np.take_along_axis(full, lag[..., None], axis=-1)[..., 0]  # (m, W)
+                lr = self._provisional_lr(sub, rows[idx], pw, lag, pi)  # (m, W)
                 moving, hv = self._moving(t_p, sub)
                 if len(moving):
                     hw = pw[..., _NP][cols, lag[moving]]
@@ -526,7 +536,7 @@ class AeroTagMatcher(StepMatcher):
     def _update_evidence(self, t_s, step, rows, pv) -> None:
         pi = self._prior_sum / self._prior_sum.sum()
         pw = self._watch_vectors(t_s)  # (W, L, P + 1)
-        lr = self._posture_lr(pv / pi, pw)
+        lr = self._step_lr(step, rows, pv, pw, pi)
         # Evidence per second, not per step: posture windows overlap, so estimates twice a second
         # (or every frame) are not twice the proof. Each step counts dt / evidence_step_s of one.
         dt = np.array([t_s - self._last_settle.get(o.track_id, t_s - self.evidence_step_s) for o in step])
