@@ -27,6 +27,7 @@ from fusion.types import POSTURE_LABELS, POSTURES, Tag
 METHODS: dict[str, str] = {
     "aerotag": "fusion.methods.aerotag:AeroTagMatcher",
     "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
+    "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",
 }

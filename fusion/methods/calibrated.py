@@ -28,7 +28,7 @@ import numpy as np
 
 from fusion.identity import VideoObs
 from fusion.methods.aerotag import _NP, AeroTagMatcher
-from fusion.types import POSTURES
+from fusion.types import POSTURES, Tag
 
 
 def _dirichlet(diag: float, pseudo: float) -> np.ndarray:
@@ -42,8 +42,18 @@ class CalibratedMatcher(AeroTagMatcher):
 
     def __init__(self, *, stay_prior: float = 0.8, stay_pseudo: float = 20.0, correct_prior: float = 0.8,
                  confusion_pseudo: float = 30.0, learn: bool = True, learn_confusion: bool = True,
-                 **kw) -> None:
+                 tag_posterior: float = 0.5, hold_posterior: float = 0.3, no_watch_pseudo: float = 5.0,
+                 learn_no_watch: bool = True, robust: float = 0.4, **kw) -> None:
         super().__init__(**kw)
+        if not 0 < hold_posterior <= tag_posterior < 1:
+            raise ValueError("need 0 < hold_posterior <= tag_posterior < 1")
+        if not 0 <= robust < 1:
+            raise ValueError("robust must be in [0, 1)")
+        self.robust = float(robust)
+        self.tag_posterior, self.hold_posterior = float(tag_posterior), float(hold_posterior)
+        self.learn_no_watch = bool(learn_no_watch)
+        p0 = self.no_watch_prior if self.no_watch_prior is not None else 0.15
+        self._nw_n = np.array([p0, 1.0 - p0]) * no_watch_pseudo  # Beta counts: no watch, a watch
         if not 0 < stay_prior < 1 or not 0 < correct_prior < 1:
             raise ValueError("stay_prior and correct_prior must be in (0, 1)")
         self.learn = bool(learn)
@@ -144,7 +154,7 @@ class CalibratedMatcher(AeroTagMatcher):
         if self.learn:
             self._learn(step, rows, prev_v, ev, pv, pw, pi, joint, num)
         lr = num / (denv[:, None, None] * denw[None])
-        return np.clip(lr, 1e-12, 1e12)
+        return self._robust(lr)
 
     def _learn(self, step, rows, prev_v, ev, pv, pw, pi, joint, num) -> None:
         # transitions: expected counts xi(x, x') ~ f_prev(x) T(x, x') e(x') from each track's filter
@@ -175,6 +185,54 @@ class CalibratedMatcher(AeroTagMatcher):
                     self._conf_n[side] += g[:, None] * r
         self._refresh_model()
 
+    # ------------------------------------------------------------ assignment
+    @staticmethod
+    def _softmax(x: np.ndarray) -> np.ndarray:
+        e = np.exp(x - x.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def no_watch_probability(self) -> float:
+        """The learned prior that a track wears none of the watches heard."""
+        return float(self._nw_n[0] / self._nw_n.sum())
+
+    def _assign(self, t_s, step, rows, extra) -> None:
+        held = {o.track_id: self.assigned.get(o.track_id) for o in step}
+        super()._assign(t_s, step, rows, extra)
+        present = [self._w[w] for w in self.present_watches(t_s)]
+        if not present:
+            return
+        cols = np.array(present)
+        ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
+        p0 = self.no_watch_probability()
+        # posterior over "wears watch w" (prior (1 - p0) / n each) and "wears none we hear" (p0):
+        # a tag must be likelier than every other explanation together, not merely the best one
+        base = np.concatenate([ev + np.log((1.0 - p0) / len(cols)), np.full((len(step), 1), np.log(p0))], 1)
+        post = self._softmax(base)
+        # a watch another track of this step holds is not free: one round of exclusivity (each
+        # track's prior for w times the chance that no other track wears w)
+        taken = post[:, :-1].sum(axis=0, keepdims=True) - post[:, :-1]
+        base[:, :-1] += np.log(np.clip(1.0 - taken, 1e-6, 1.0))
+        post = self._softmax(base)
+        col_of = {int(c): j for j, c in enumerate(cols)}
+        for i, o in enumerate(step):
+            tag = self.assigned.get(o.track_id)
+            if tag is None or tag.watch_id is None:
+                continue
+            p = float(post[i, col_of[self._w[tag.watch_id]]])
+            before = held.get(o.track_id)
+            need = self.hold_posterior if before is not None and before.watch_id == tag.watch_id else self.tag_posterior
+            if p < need:
+                self.assigned[o.track_id] = Tag(t_s, o.track_id, None, float(post[i, -1]), "unknown")
+        if self.learn_no_watch:
+            # EM for the prior: each established track adds its posterior of wearing none we hear
+            old = np.array([self.tracks[o.track_id].last_t - self.tracks[o.track_id].first_t >= 10.0
+                            for o in step])
+            if old.any():
+                r = post[old, -1]
+                w = 0.02  # per track and step: the prior moves over minutes, not steps
+                self._nw_n *= 1.0 - w * old.sum() / max(self._nw_n.sum(), 1.0)
+                self._nw_n += w * np.array([r.sum(), (1.0 - r).sum()])
+
     def _provisional_lr(self, obs, rows, pw, lag, pi) -> np.ndarray:
         T = self.T
         pv = self._posture_matrix(obs)
@@ -187,7 +245,25 @@ class CalibratedMatcher(AeroTagMatcher):
         num = ((f1 @ T) * ev[:, None, :] * ew).sum(axis=-1)
         denv = ((self.Fv[rows] @ T) * ev).sum(axis=-1)
         denw = ((self.Fw[cols, lag] @ T) * ew).sum(axis=-1)
-        return np.clip(num / (denv[:, None] * denw), 1e-12, 1e12)
+        return self._robust(num / (denv[:, None] * denw))
+
+    def _robust(self, lr: np.ndarray) -> np.ndarray:
+        # classifier errors come in runs (one confusing stretch of motion spans several windows) and a
+        # run looks like a short posture to one side: with probability `robust` a step's labels say
+        # nothing about the pair, so no run of errors can veto the right pair by itself
+        return np.clip((1.0 - self.robust) * lr + self.robust, 1e-12, 1e12)
 
 
-__all__ = ["CalibratedMatcher", "POSTURES"]
+
+
+class EagerCalibratedMatcher(CalibratedMatcher):
+    """`calibrated-eager`: the same evidence, tagging the Hungarian's choice without the posterior gate.
+
+    For missions where everyone in view is known to wear a watch (the paper's Table VII protocol):
+    an early guess is then worth more than *unknown*. Elsewhere it tags bystanders (docs/fusion.md).
+    """
+
+    name = "calibrated-eager"
+
+    def __init__(self, *, tag_posterior: float = 1e-6, hold_posterior: float = 1e-6, **kw) -> None:
+        super().__init__(tag_posterior=tag_posterior, hold_posterior=hold_posterior, **kw)

@@ -7,9 +7,12 @@ swaps at crossings) with ground positions from the camera pose. Watch motion fea
 IMU batches through fusion.motion; the tags are scored against which person each track really
 follows (a ghost's right answer is *unknown*).
 
-Postures: the posture models (fusion/models/posture_*.onnx) are used when they exist; otherwise each
-side's posture is the person's true posture replaced, with probability --posture-error, by another
-(say so in the output), because a posture classifier's errors are what the fusion must survive.
+Postures (`--postures`): `models` (the default when fusion/models/posture_*.onnx exist) runs what the
+station runs — the simulated perception's skeletons and the watches' simulated IMU batches through
+gcs.stages.posture.PostureEngine (the real ONNX posture models, windows, smoother) and its estimates
+through gcs.stages.fusion.FusionEngine (the live feeder: ground positions, watch motion, arrival
+times); `noisy` gives each side the person's true posture replaced, with probability
+--posture-error, by another (the earlier protocol, kept to compare).
 """
 from __future__ import annotations
 
@@ -27,6 +30,84 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="posture error rate per side when no posture models are installed")
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--max-s", type=float, default=None, help="only the first S seconds of each scenario")
+    p.add_argument("--postures", choices=["models", "noisy"], default=None,
+                   help="models: the posture models on skeletons and IMU (default when installed); "
+                        "noisy: true postures with --posture-error errors")
+
+
+def model_chain_stream(name: str, *, fps: float, period: float, max_s: float | None = None):
+    """The station's own chain on one scenario, up to the fuser's input (method-independent).
+
+    Frames at `fps` through the world's simulated perception (boxes, skeletons, ground positions);
+    every `period` s the PostureEngine classifies each track's skeleton window and each watch's IMU
+    window with the real models. Returns (feed, truth per frame time: track -> person, person ->
+    watch), `feed` the fuser's inputs in arrival order: ("imu", batch), ("tracks", t, snapshots),
+    ("posture", estimate). IMU batches arrive at their send time (world clock = station clock here).
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from drivers.sim.scenario import load_scenario
+    from drivers.sim.world import World
+    from fusion.types import Frame
+    from gcs.stages.posture import load_engine
+
+    world = World(load_scenario(name))
+    perception = world.perception()
+    dur = world.duration_s if max_s is None else min(world.duration_s, max_s)
+    posture = load_engine({"posture": {"threads": 1}})
+    batches = sorted(((t, k, dataclasses.replace(b, arrival_s=float(t)))
+                      for k, w in enumerate(world.watches)
+                      for t, b in world.imu_batches(w.watch_id) if b.n), key=lambda x: (x[0], x[1]))
+    person_watch = {pid: d["watch_id"] for pid, d in world.ground_truth(np.zeros(1)).items()}
+    assign_at: dict[float, dict] = {}
+    feed: list[tuple] = []
+    bi = 0
+    every = max(1, int(round(period * fps)))
+    empty = np.zeros((1, 1, 3), np.uint8)
+    for k, t in enumerate(np.arange(0.0, dur, 1.0 / fps)):
+        t = round(float(t), 6)
+        while bi < len(batches) and batches[bi][0] <= t:
+            posture.add_imu(batches[bi][2])
+            feed.append(("imu", batches[bi][2]))
+            bi += 1
+        cam = world.camera_pose(t)
+        snaps = perception.update(world.truth(camera=cam, t_s=t))
+        assign_at[t] = dict(perception.last_assignment)
+        posture.add_tracks(Frame(k, t, t, empty, cam), snaps)
+        feed.append(("tracks", t, snaps))
+        if k % every:
+            continue
+        for e in sorted(posture.estimate(), key=lambda e: (e.src != "watch", e.t_s)):
+            feed.append(("posture", e))
+    return feed, assign_at, person_watch
+
+
+def fuse_feed(feed, method: str) -> list[tuple[float, str, str | None, float]]:
+    """Replay a model_chain_stream feed through the live FusionEngine: (t, track, watch, conf) per tag."""
+    from gcs.stages.fusion import FusionEngine
+
+    fuser = FusionEngine(method)
+    tags = []
+    for item in feed:
+        if item[0] == "imu":
+            fuser.add_imu(item[1])
+        elif item[0] == "tracks":
+            fuser.add_tracks(item[1], item[2], arrival_s=item[1])
+        else:
+            tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.add_posture(item[1])]
+    tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.flush()]
+    return tags
+
+
+def score_tags(tags, assign_at, person_watch) -> float:
+    """Share of tags right: the watch of the person the track follows, None for a ghost or the watchless."""
+    ok = 0
+    for t, tr, w, _ in tags:
+        person = assign_at.get(round(t, 6), {}).get(tr)
+        ok += w == (person_watch.get(person) if person is not None else None)
+    return ok / max(len(tags), 1)
 
 
 def scenario_stream(name: str, *, fps: float, period: float, posture_error: float, seed: int,
@@ -108,9 +189,28 @@ def run(args: argparse.Namespace) -> int:
     from fusion.posture import MODELS_DIR
 
     have_models = (MODELS_DIR / "posture_video.onnx").is_file() and (MODELS_DIR / "posture_watch.onnx").is_file()
-    print("postures: " + ("the posture models are installed but this eval does not run them yet; "
-                          if have_models else "no posture models installed; ")
-          + f"true postures with {args.posture_error:.0%} errors per side")
+    mode = args.postures or ("models" if have_models else "noisy")
+    if mode == "models" and not have_models:
+        print(f"gcs eval fusion-e2e: --postures models needs {MODELS_DIR}/posture_video.onnx and posture_watch.onnx")
+        return 1
+    print("postures: " + ("the posture models on the simulated skeletons and IMU, through the station's "
+                          "PostureEngine and FusionEngine" if mode == "models" else
+                          f"true postures with {args.posture_error:.0%} errors per side"))
+    if mode == "models":
+        print(f"{'scenario':14s} {'tracks':>6s} " + " ".join(f"{m:>17s}" for m in methods))
+        for name in names:
+            t0 = time.perf_counter()
+            try:
+                feed, assign_at, person_watch = model_chain_stream(name, fps=args.fps, period=args.period,
+                                                                   max_s=args.max_s)
+            except Exception as e:  # a scenario another area broke must not hide the others
+                print(f"{name:14s} could not run: {type(e).__name__}: {e}")
+                continue
+            n_tracks = len({tr for a in assign_at.values() for tr in a})
+            cells = [f"{100 * score_tags(fuse_feed(feed, m), assign_at, person_watch):16.2f}%" for m in methods]
+            print(f"{name:14s} {n_tracks:6d} " + " ".join(cells) + f"   ({time.perf_counter() - t0:.0f} s)",
+                  flush=True)
+        return 0
     print(f"{'scenario':14s} {'tracks':>6s} {'switches':>8s} " + " ".join(f"{m:>17s}" for m in methods))
     for name in names:
         t0 = time.perf_counter()

@@ -1,0 +1,124 @@
+"""The `calibrated` matcher and the family of posture statistics it is judged on."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fusion.identity import VideoObs, WatchObs, make_matcher
+from fusion.identity_family import FAMILY, persistent_postures, run_errors
+from fusion.identity_sim import SimSetting, run_matcher, score, simulate
+from fusion.types import POSTURES
+
+
+def _runs(labels: np.ndarray) -> list[tuple[int, int]]:
+    """(label, length) of each run of equal labels."""
+    out, k = [], 0
+    while k < len(labels):
+        j = k
+        while j < len(labels) and labels[j] == labels[k]:
+            j += 1
+        out.append((int(labels[k]), j - k))
+        k = j
+    return out
+
+
+def test_persistent_postures_hold_stand_and_walk_long_and_jumps_short():
+    rng = np.random.default_rng(0)
+    lab = persistent_postures(rng, 20000, 1.0, (20, 60), (1, 3))
+    runs = _runs(lab)[1:-1]  # the first and last are cut by the sequence's ends
+    long = [n for p, n in runs if POSTURES[p] in ("stand", "walk")]
+    short = [n for p, n in runs if POSTURES[p] in ("jump", "fall")]
+    assert long and short
+    assert 20 <= min(long) and max(long) <= 60 and 35 <= np.mean(long) <= 45
+    assert max(short) <= 3
+
+
+def test_error_runs_keep_the_rate_and_come_in_runs():
+    rng = np.random.default_rng(1)
+    truth = np.zeros(50000, int)
+    noisy = run_errors(rng, truth, 0.2, 5.0)
+    wrong = noisy != truth
+    assert abs(wrong.mean() - 0.2) < 0.02
+    lengths = [n for p, n in _runs(wrong.astype(int)) if p == 1]
+    assert 4.0 <= np.mean(lengths) <= 6.0
+    iid = run_errors(rng, truth, 0.0, 5.0)
+    assert (iid == truth).all()
+
+
+def test_unknown_method_names_the_valid_ones():
+    with pytest.raises(ValueError, match="calibrated"):
+        make_matcher("calibrate")
+
+
+def test_bad_input_is_refused_and_the_matcher_goes_on():
+    m = make_matcher("calibrated")
+    m.add_watch(WatchObs(0.0, "w1", "stand"))
+    with pytest.raises(ValueError, match="posture"):
+        m.add_watch(WatchObs(0.5, "w1", "run"))
+    m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand")])
+    with pytest.raises(ValueError, match="time order"):
+        m.add_video_step(0.5, [VideoObs(0.5, "v1", "stand")])
+    with pytest.raises(ValueError, match="probs"):
+        m.add_video_step(2.0, [VideoObs(2.0, "v1", "stand", probs=(1.0, -1.0, 0.0, 0.0))])
+    tags = m.add_video_step(3.0, [VideoObs(3.0, "v1", "walk")])
+    assert set(tags) == {"v1"}
+
+
+def _setting(**kw) -> SimSetting:
+    return SimSetting(n_persons=6, noise=0.2, **FAMILY["dwell 20-60 s"]).with_(**kw)
+
+
+def test_long_postures_who_is_who_and_watchless_stay_unknown():
+    # people hold postures 20-60 s, a third of them wear no watch, two watches are worn out of view,
+    # watch clocks are off by up to 1.5 s: by the last two minutes each wearer is tagged with their own
+    # watch and the watchless are not given one
+    s = _setting(no_watch_frac=1 / 3, absent_watches=2, clock_offset_s=1.5, drift_ppm=200.0)
+    run = simulate(s, 123)
+    tags = run_matcher("calibrated", run.events)
+    late = [(t, tr, w) for t, tr, w, _ in tags if t >= 180]
+    right = sum(w == run.person_watch[run.truth_person[(t, tr)]] for t, tr, w in late)
+    assert right / len(late) >= 0.9
+    watchless = [(t, tr, w) for t, tr, w, _ in tags if run.person_watch[run.truth_person[(t, tr)]] is None]
+    assert watchless
+    # the goal is <= 5 %; measured here 8.7 % (docs/fusion.md), the old default 35 %
+    assert sum(w is not None for _, _, w in watchless) / len(watchless) <= 0.15
+
+
+def test_it_learns_how_long_postures_last_and_which_side_errs():
+    # video labels are right, watch labels wrong 30 % of the time: the learned confusion must say so,
+    # and the learned chain must know stand and walk persist far longer than its prior (0.8 per step)
+    run = simulate(SimSetting(n_persons=6, noise=0.3, **FAMILY["dwell 20-60 s"]), 7)
+    m = make_matcher("calibrated")
+    step_t, step = None, []
+    for e in run.events:
+        if isinstance(e, WatchObs):
+            m.add_watch(e)
+            continue
+        if e.t_s != step_t and step:
+            m.add_video_step(step_t, step)
+            step = []
+        step_t = e.t_s
+        step.append(e)
+    T = m.transition_matrix()
+    for p in ("stand", "walk"):
+        assert T[POSTURES.index(p), POSTURES.index(p)] > 0.9
+    video_right = np.diag(m.confusion("video")).mean()
+    watch_right = np.diag(m.confusion("watch")).mean()
+    assert video_right > 0.9
+    assert watch_right < video_right - 0.1
+
+
+def test_calibrated_beats_chance_where_the_old_default_was_weakest():
+    # the paper's protocol with 20-60 s postures, 20 % watch errors, 10 persons (held-out seed)
+    run = simulate(SimSetting(n_persons=10, noise=0.2, **FAMILY["dwell 20-60 s"]), 150)
+    assert score(run, run_matcher("calibrated", run.events)).mota >= 0.85
+
+
+def test_family_eval_refuses_an_unknown_statistic(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "eval", "fusion-family", "--stats", "dwell 99 s",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "unknown statistic 'dwell 99 s'" in r.stdout
