@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip-accuracy", action="store_true", help="only the cost measurements")
 
 
-def _steady_state(n_tracks: int, n_watches: int, history_s: float, *, steps: int = 20, cpu: bool = True):
+def _steady_state(n_tracks: int, n_watches: int, history_s: float, *, steps: int = 20, cpu: bool = True,
+                  method: str = "aerotag"):
     """Median seconds of one add_video_step after `history_s` of data, with every step's watch data.
 
     `cpu`: this process's CPU time (time.process_time), not wall time — on a shared machine the wall
@@ -30,7 +31,7 @@ def _steady_state(n_tracks: int, n_watches: int, history_s: float, *, steps: int
     from fusion.types import POSTURES
 
     rng = np.random.default_rng(0)
-    m = make_matcher("aerotag")
+    m = make_matcher(method)
     times = []
     n_total = int(history_s) + steps
     for k in range(n_total):
@@ -135,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
           f"goal <= 5 ms: {'PASS' if ok else 'FAIL'}")
     if not ok:
         failures.append("update cost")
+    tc = min(_steady_state(100, 100, 60, method="calibrated") for _ in range(3))
+    print(f"  calibrated, 100 tracks x 100 watches: {tc * 1e3:.2f} ms CPU, best of 3 (not a goal here: "
+          "the goal is the default method's)")
     for n in (10, 30, 300):
         print(f"  {n:3d} tracks x 100 watches: {_steady_state(n, 100, 60) * 1e3:.2f} ms")
     for w in (10, 30, 300):
