@@ -28,7 +28,7 @@ import numpy as np
 
 from fusion.identity import VideoObs
 from fusion.methods.aerotag import _NP, AeroTagMatcher
-from fusion.types import POSTURES, Tag
+from fusion.types import Tag
 
 
 def _dirichlet(diag: float, pseudo: float) -> np.ndarray:
