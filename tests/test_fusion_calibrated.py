@@ -122,3 +122,21 @@ def test_family_eval_refuses_an_unknown_statistic(tmp_path):
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert "unknown statistic 'dwell 99 s'" in r.stdout
+
+
+def test_the_e2e_eval_feeds_the_fuser_what_the_posture_models_say():
+    # the station's chain on a short stretch of a scenario: skeletons and IMU through the real posture
+    # models, then the live FusionEngine; every video estimate the fuser takes gets one tag back
+    from gcs.lab.evals.fusion_e2e import fuse_feed, model_chain_stream, score_tags
+
+    feed, assign_at, person_watch = model_chain_stream("paper-case1", fps=5.0, period=1.0, max_s=12.0)
+    est = [x[1] for x in feed if x[0] == "posture"]
+    video = [e for e in est if e.src == "video"]
+    watch = [e for e in est if e.src == "watch"]
+    assert video and watch
+    # once the windows are full the models speak: probabilities over the four postures on both sides
+    assert any(len(e.probs) == len(POSTURES) for e in video)
+    assert any(len(e.probs) == len(POSTURES) for e in watch)
+    tags = fuse_feed(feed, "calibrated")
+    assert len(tags) == len({(round(e.t_s, 6), e.subject_id) for e in video})
+    assert 0.0 <= score_tags(tags, assign_at, person_watch) <= 1.0
