@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from gcs.config import LOG_LEVELS
+
 # name -> (module, one-line help). Order is the order `gcs --help` lists them.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("gcs.commands.demo", "run the station on the embedded simulated world (no hardware)"),
@@ -33,6 +35,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def _log_level(text: str) -> str:
+    if text.lower() not in LOG_LEVELS:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a log level (allowed: {', '.join(LOG_LEVELS)})")
+    return text.lower()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gcs", description="AeroTag ground control station: tags people in a drone's video "
@@ -40,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", metavar="FILE", help="station configuration (TOML)")
     parser.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
                         help="override one configuration value (repeatable)")
-    parser.add_argument("--log-level", default=None, help="debug, info, warning, error")
+    parser.add_argument("--log-level", default=None, type=_log_level, metavar="LEVEL",
+                        help=f"one of {', '.join(LOG_LEVELS)} (default: station.log_level)")
     parser.add_argument("--log-json", action="store_true", help="log one JSON object per line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():

@@ -93,6 +93,7 @@ class Station:
         grace_s = self.cfg.get("station", {}).get("shutdown_grace_s",
                                                  DEFAULTS["station"]["shutdown_grace_s"])
         disarm = _arm_shutdown_watchdog(float(grace_s))
+        disarm_term = _stop_on_sigterm(self, float(grace_s))
         tasks = [asyncio.create_task(self._supervise(n, s, r), name=n) for n, s, r in self._stages]
         try:
             if duration_s is None:
@@ -108,6 +109,7 @@ class Station:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
             disarm()
+            disarm_term()
 
 
 def _arm_shutdown_watchdog(grace_s: float) -> Callable[[], None]:
@@ -126,14 +128,8 @@ def _arm_shutdown_watchdog(grace_s: float) -> Callable[[], None]:
     if not callable(prev):
         return lambda: None
 
-    armed = []
-
     def on_sigint(signum, frame):
-        if not armed:  # the first Ctrl-C starts the countdown; a second one does not restart it
-            armed.append(True)
-            print(f"stopping (if this takes over {grace_s:.0f} s, the process prints its threads and "
-                  "exits)", file=sys.stderr, flush=True)
-            faulthandler.dump_traceback_later(grace_s, exit=True)
+        _start_countdown(grace_s)
         prev(signum, frame)
 
     signal.signal(signal.SIGINT, on_sigint)
@@ -143,3 +139,36 @@ def _arm_shutdown_watchdog(grace_s: float) -> Callable[[], None]:
             signal.signal(signal.SIGINT, prev)
 
     return disarm
+
+
+_countdown_started = threading.Event()
+
+
+def _start_countdown(grace_s: float) -> None:
+    if not _countdown_started.is_set():  # the first signal starts it; a second one does not restart it
+        _countdown_started.set()
+        print(f"stopping (if this takes over {grace_s:.0f} s, the process prints its threads and "
+              "exits)", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback_later(grace_s, exit=True)
+
+
+def _stop_on_sigterm(station: Station, grace_s: float) -> Callable[[], None]:
+    """Service managers stop a program with SIGTERM: the same orderly stop as Ctrl-C (stages
+    cancelled, so the recorder and the vehicle link close in their `finally`; the watchdog armed),
+    after which the command ends as it would at the end of its run. Through the loop rather than
+    SIGINT's handler, so it holds also where SIGINT is ignored (a background job)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    loop = asyncio.get_running_loop()
+
+    def on_sigterm() -> None:
+        log.warning("SIGTERM: stopping the station")
+        if grace_s > 0:
+            _start_countdown(grace_s)
+        station.stop()
+
+    try:
+        loop.add_signal_handler(signal.SIGTERM, on_sigterm)
+    except (NotImplementedError, RuntimeError, ValueError):  # no signals on this loop/platform
+        return lambda: None
+    return lambda: loop.remove_signal_handler(signal.SIGTERM)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,13 +17,15 @@ def run(args: argparse.Namespace) -> int:
         print(cache_dir())
         return 0
     names = args.names or list(FETCHERS)
+    unknown = [n for n in names if n not in FETCHERS]
+    if unknown:  # before any download, so a typo in the list fetches nothing
+        print(f"gcs data: unknown data set(s) {', '.join(map(repr, unknown))} (known: {', '.join(FETCHERS)})",
+              file=sys.stderr)
+        return 2
     for name in names:
-        if name not in FETCHERS:
-            print(f"gcs data: unknown data set '{name}' (known: {', '.join(FETCHERS)})")
-            return 2
         try:
             print(f"{name}: {FETCHERS[name]()}")
         except DataError as e:
-            print(f"gcs data: {name}: {e}")
+            print(f"gcs data: {name}: {e}", file=sys.stderr)
             return 1
     return 0
