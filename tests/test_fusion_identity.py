@@ -211,3 +211,22 @@ def test_arrival_times_let_aerotag_follow_a_watch_clock_far_off():
     blind = score(run, run_matcher("aerotag", [dataclasses.replace(e, arrival_s=None)
                                                if isinstance(e, WatchObs) else e for e in shifted])).mota
     assert with_arrival > 0.9 and blind < 0.5
+
+
+def test_paper_trajectory_without_motion_fields_answers_unknown_whatever_the_order():
+    run = simulate(SimSetting(n_persons=4, noise=0.1, duration_s=60, soft=True, motion=False), seed=8)
+    watch_events = [e for e in run.events if isinstance(e, WatchObs)]
+    assert watch_events and all(e.acc_lin_m_s2 is None and e.heading_deg is None for e in watch_events)
+    # the same observations with the watches heard first in the opposite order
+    first = {}
+    for e in watch_events:
+        first.setdefault(e.watch_id, e.t_s)
+    late_first = sorted(first, key=first.get)[::-1]
+    reordered = sorted(run.events, key=lambda e: (e.t_s, not isinstance(e, WatchObs),
+                                                  late_first.index(e.watch_id) if isinstance(e, WatchObs) else 0))
+    for events in (run.events, reordered):
+        tags = run_matcher("paper-trajectory", events)
+        assert tags and all(w is None for _, _, w, _ in tags), [t for t in tags if t[2]][:3]
+    # with motion it still pairs people
+    moving = simulate(SimSetting(n_persons=4, noise=0.1, duration_s=60, soft=True, motion=True), seed=8)
+    assert any(w is not None for _, _, w, _ in run_matcher("paper-trajectory", moving.events))

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from fusion.types import Alert, Frame, ImuBatch, Intent, PostureEstimate, Tag, W
 from gcs.lab.benchmarks.recording import record_crowd
 from gcs.recording.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_CLOSED, STATUS_CRASHED, STATUS_DISK_FULL,
                           MIGRATIONS, Recorder, RecorderError, connect)
+from gcs.recording.missions import apply_retention
 from gcs.recording.replay import Mission
 
 REPO = Path(__file__).resolve().parent.parent
@@ -351,6 +353,32 @@ def test_real_flight_tlog_imports_as_a_telemetry_only_mission(tmp_path):
     assert r.returncode == 0 and path.name in r.stdout and "imported" in r.stdout
     r = _gcs("review", str(path), "--port", "0", "--duration", "2", "--play", "--speed", "32")
     assert r.returncode == 0 and "review of tlog-flight" in r.stdout and "0 frames" in r.stdout, r.stderr[-2000:]
+    # dated by the flight (2015-07-18, the log's own clock), not by the import: retention goes by it
+    with Mission.open(path) as m:
+        assert m.info().started_utc.startswith("2015-07-18"), m.info().started_utc
+    flown_then = datetime(2015, 7, 18, 5, 5, tzinfo=timezone.utc).timestamp()
+    assert apply_retention(tmp_path, 1, now_unix=flown_then + 3 * 3600, dry_run=True) == []
+    assert apply_retention(tmp_path, 365, dry_run=True) == [path]
+
+
+def test_a_tlog_without_a_utc_clock_is_dated_by_its_import(tmp_path):
+    import struct
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    mav = mavlink2.MAVLink(None, srcSystem=1)
+    tlog = tmp_path / "noclock.tlog"
+    with open(tlog, "wb") as f:
+        for i in range(20):  # a logger that counted microseconds from boot
+            for m in (mavlink2.MAVLink_heartbeat_message(2, 3, 128, 0, 4, 3),
+                      mavlink2.MAVLink_global_position_int_message(i, -353_000_000, 1_491_000_000, 5000, 1000, 0, 0, 0, 0)):
+                f.write(struct.pack(">Q", (5 + i) * 1_000_000) + m.pack(mav))
+    before = time.time()
+    r = _gcs("missions", "--dir", str(tmp_path), "import-tlog", str(tlog))
+    assert r.returncode == 0, r.stderr
+    assert "not a UTC time" in r.stderr
+    with Mission.open(Path(r.stdout.strip().splitlines()[-1])) as m:
+        assert m.info().started_unix >= before - 5
 
 
 def test_missions_search_cli_lists_where_and_when(crowd_mission):

@@ -14,6 +14,8 @@ position noise of ~0.3 m fakes, below a walking step of ~1.3 m).
 Each feature series pair is compared by DTW (angles by wrapped difference), normalised by the series
 length and a per-feature scale (the paper's "normalisation factors ... derived from experiments";
 here the features' typical magnitudes), the three summed (§4.5), and pairs taken greedily (eq. 3).
+A (track, watch) pair with no step where some feature was known on both sides is never paired
+(all its costs are the unknown cost: pairing it would follow the order the watches were heard in).
 An unknown feature value costs half its scale (a zero cost would let DTW's warping path hide
 every mismatch behind the unknowns; the paper does not say). No clock-offset estimate, no "no watch" decision, no continuity
 across track ids: as published.
@@ -43,7 +45,9 @@ class PaperTrajectoryMatcher(StepMatcher):
         self.rot_thr = float(rotation_threshold_deg)
         self.min_move = float(min_move_m)
         self.scales = tuple(float(x) for x in scales)
-        self._state: dict[str, tuple[list[str], list[LockstepDTW]]] = {}
+        # per track: the watch order its DTWs follow, the DTWs, and per watch the steps where some
+        # feature was known on both sides (a pair without any is no evidence, however cheap)
+        self._state: dict[str, tuple[list[str], list[LockstepDTW], np.ndarray]] = {}
         self._history: dict[str, list[tuple[float, tuple[float, float, float]]]] = {}
 
     # ------------------------------------------------------------ features
@@ -72,7 +76,8 @@ class PaperTrajectoryMatcher(StepMatcher):
         o = s.obs[i]
         acc = o.acc_lin_m_s2 if o.acc_lin_m_s2 is not None else math.nan
         heading = o.heading_deg if o.heading_deg is not None else math.nan
-        rot = 0.0  # a new device, or a change below the threshold
+        # 0 for a new device or a change below the threshold; unknown without a heading at all
+        rot = 0.0 if o.heading_deg is not None else math.nan
         if i > 0 and s.obs[i - 1].heading_deg is not None and o.heading_deg is not None:
             d = (o.heading_deg - s.obs[i - 1].heading_deg + 180.0) % 360.0 - 180.0
             rot = d if abs(d) >= self.rot_thr else 0.0
@@ -85,8 +90,10 @@ class PaperTrajectoryMatcher(StepMatcher):
                 LockstepDTW(len(order), _wrapped, nan_cost=self.scales[1] / 2),
                 LockstepDTW(len(order), "abs", nan_cost=self.scales[2] / 2)]
 
-    def _feed(self, dtws: list[LockstepDTW], order: list[str], t_s: float, fv) -> np.ndarray:
+    def _feed(self, dtws: list[LockstepDTW], evidence: np.ndarray, order: list[str], t_s: float,
+              fv) -> np.ndarray:
         fw = np.array([self._watch_features(w, t_s) for w in order]).reshape(len(order), 3)
+        evidence += (np.isfinite(fw) & np.isfinite(np.asarray(fv, float))).any(axis=1)
         total = np.zeros(len(order))
         for f in range(3):
             d = dtws[f].append(fv[f], fw[:, f])
@@ -107,14 +114,15 @@ class PaperTrajectoryMatcher(StepMatcher):
             hist.append((t_s, fv))
             st = self._state.get(o.track_id)
             if st is None or st[0] != order:
-                dtws = self._fresh(order)
+                dtws, evidence = self._fresh(order), np.zeros(len(order), int)
                 for t_h, fv_h in hist[:-1]:
-                    self._feed(dtws, order, t_h, fv_h)
-                st = self._state[o.track_id] = (order, dtws)
-            total = self._feed(st[1], order, t_s, fv)
+                    self._feed(dtws, evidence, order, t_h, fv_h)
+                st = self._state[o.track_id] = (order, dtws, evidence)
+            total = self._feed(st[1], st[2], order, t_s, fv)
             col = {w: j for j, w in enumerate(order)}
             for c, w in enumerate(watch_ids):
-                dist[r, c] = total[col[w]]
+                # without motion on both sides every pair costs the same: unknown, not first heard
+                dist[r, c] = total[col[w]] if st[2][col[w]] > 0 else np.inf
         for r, c in greedy_pairs(dist):
             o = step[r]
             self.assigned[o.track_id] = Tag(t_s, o.track_id, watch_ids[c], float(math.exp(-dist[r, c])), "tagged")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import getpass
 import logging
+import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -251,10 +252,28 @@ def import_tlog(tlog: str | Path, root: str | Path, *, name: str | None = None, 
     con = connect(rec.path / DB_NAME)
     try:
         _meta_set(con, "status", STATUS_IMPORTED)
+        _stamp_flight_time(con, t0, tlog)
     finally:
         con.close()
     log.info("imported %s as mission %s (%d telemetry rows)", tlog.name, rec.path.name, n)
     return rec.path
+
+
+def _stamp_flight_time(con, t0_unix_s: float | None, tlog: Path) -> None:
+    """The mission starts when the flight did (a tlog stamps each packet with the UTC time it was
+    logged), not when it was imported: retention and the review's clock go by this."""
+    latest = time.time() + 86400.0
+    if t0_unix_s is None or not (_EARLIEST_TLOG_UNIX_S <= t0_unix_s <= latest) or not math.isfinite(t0_unix_s):
+        # a logger without a clock: keep the import time, and say so
+        log.warning("%s: its timestamps (first %s) are not a UTC time; the mission is dated by its import",
+                    tlog.name, t0_unix_s)
+        return
+    started = datetime.fromtimestamp(t0_unix_s, timezone.utc)
+    _meta_set(con, "started_unix", f"{t0_unix_s:.3f}")
+    _meta_set(con, "started_utc", started.isoformat(timespec="milliseconds"))
+
+
+_EARLIEST_TLOG_UNIX_S = 946684800.0  # 2000-01-01: MAVLink (2009) logs nothing older
 
 
 def _deg(rad: float) -> float:
