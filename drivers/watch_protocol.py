@@ -32,6 +32,7 @@ import re
 import struct
 import zlib
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -246,3 +247,90 @@ def profile_from_mapping(watch_id: str, data: Mapping[str, Any]) -> WatchProfile
     """A WatchProfile from a scenario's table (`consent`, `name`, `age`, `role`)."""
     return WatchProfile(watch_id=check_watch_id(watch_id), consent=bool(data.get("consent", False)),
                         name=data.get("name"), age=data.get("age"), role=data.get("role"))
+
+
+# ---------------------------------------------------------------- many IMU batches at once
+
+_HEADER_DTYPE = np.dtype({"names": ["magic", "version", "flags", "n", "seq", "t_watch", "rate", "battery", "id_len"],
+                          "formats": ["S4", "u1", "u1", "<u2", "<u4", "<f8", "<f4", "<f4", "u1"],
+                          "offsets": [0, 4, 5, 6, 8, 12, 20, 24, 28], "itemsize": HEADER_SIZE})
+
+
+@dataclass(frozen=True)
+class ImuRows:
+    """Batches of one layout (samples per batch, magnetometer or not), decoded together: row r came
+    from payload `index[r]`; `samples[r]` is (n, 6) or (n, 9): acc, gyro[, mag]."""
+
+    index: np.ndarray  # (m,) positions in the list given to decode_imu_many
+    seq: np.ndarray  # (m,) int64
+    t_watch_s: np.ndarray  # (m,) float64
+    rate_hz: np.ndarray  # (m,) float64
+    battery_pct: np.ndarray  # (m,) float64, NaN where the watch sent none
+    samples: np.ndarray  # (m, n, 6 | 9) float32
+
+
+def decode_imu_many(payloads: list[bytes], watch_ids: list[str]) -> tuple[list[ImuRows], list[int]]:
+    """Decode many IMU payloads with numpy over all of them instead of Python per payload.
+
+    `watch_ids[i]` is the id payload i must carry (its key's). Returns the rows that decode_imu would
+    accept with that id, grouped by layout, and the positions of the others (to pass one by one to
+    decode_imu, which names what is wrong). The checks are decode_imu's, applied to every row at once.
+    """
+    by_len: dict[int, list[int]] = {}
+    for i, p in enumerate(payloads):
+        by_len.setdefault(len(p), []).append(i)
+    out: list[ImuRows] = []
+    rejected: list[int] = []
+    for size, idx in by_len.items():
+        if size > MAX_PAYLOAD or size < HEADER_SIZE + 1 + CRC_SIZE:
+            rejected.extend(idx)
+            continue
+        m = len(idx)
+        buf = b"".join([payloads[i] for i in idx])
+        a = np.frombuffer(buf, np.uint8).reshape(m, size)
+        h = np.frombuffer(a[:, :HEADER_SIZE].tobytes(), _HEADER_DTYPE)
+        flags = h["flags"].astype(np.int64)
+        n = h["n"].astype(np.int64)
+        id_len = h["id_len"].astype(np.int64)
+        k = np.where(flags & FLAG_MAG, 9, 6)
+        rate = h["rate"].astype(np.float64)
+        battery = h["battery"].astype(np.float64)
+        has_battery = (flags & FLAG_BATTERY) != 0
+        with np.errstate(invalid="ignore"):
+            ok = ((h["magic"] == MAGIC) & (h["version"] == VERSION) & ((flags & ~KNOWN_FLAGS) == 0)
+                  & ~a[:, 29:32].any(axis=1) & (n >= 1) & (n <= MAX_SAMPLES)
+                  & (id_len >= 1) & (id_len <= MAX_ID_LEN)
+                  & (HEADER_SIZE + id_len + 4 * k * n + CRC_SIZE == size)
+                  & np.isfinite(h["t_watch"]) & np.isfinite(rate) & (rate > 0.0) & (rate <= MAX_RATE_HZ)
+                  & (~has_battery | (np.isfinite(battery) & (battery >= 0.0) & (battery <= 100.0))))
+        crc = np.frombuffer(a[:, size - CRC_SIZE:].tobytes(), "<u4")
+        view = memoryview(buf)
+        for r in np.flatnonzero(ok):
+            start = int(r) * size
+            wid = watch_ids[idx[r]].encode("ascii", "replace")
+            if (zlib.crc32(view[start:start + size - CRC_SIZE]) != crc[r] or id_len[r] != len(wid)
+                    or view[start + HEADER_SIZE:start + HEADER_SIZE + len(wid)] != wid):
+                ok[r] = False
+        rows = np.flatnonzero(ok)
+        rejected.extend(idx[int(r)] for r in np.flatnonzero(~ok))
+        if not len(rows):
+            continue
+        # one size and one id length per watch in practice; split by layout otherwise
+        layout = id_len[rows] * 100_000 + k[rows] * 10_000 + n[rows]
+        for lay in np.unique(layout):
+            sel = rows[layout == lay]
+            li, kk, nn = int(id_len[sel[0]]), int(k[sel[0]]), int(n[sel[0]])
+            off = HEADER_SIZE + li
+            samples = np.ascontiguousarray(a[sel, off:off + 4 * kk * nn]).view("<f4").reshape(len(sel), nn, kk)
+            finite = np.isfinite(samples.sum(axis=(1, 2), dtype=np.float64))
+            if not finite.all():
+                rejected.extend(idx[int(r)] for r in sel[~finite])
+                sel, samples = sel[finite], samples[finite]
+                if not len(sel):
+                    continue
+            out.append(ImuRows(
+                index=np.array([idx[int(r)] for r in sel]), seq=h["seq"][sel].astype(np.int64),
+                t_watch_s=h["t_watch"][sel].astype(np.float64), rate_hz=rate[sel],
+                battery_pct=np.where(has_battery[sel], battery[sel], np.nan),
+                samples=samples.astype(np.float32, copy=False)))
+    return out, rejected

@@ -10,8 +10,17 @@ The link subscribes to a watch's IMU key when the watch's liveliness token appea
 subscriber per watch: far cheaper in Zenoh than a wildcard once there are many watches);
 `subscribe="wildcard"` hears token-less watches too.
 
-Events go to listeners, called on Zenoh's threads with the link's lock held: a listener must be quick
-and never block (put on a queue, `loop.call_soon_threadsafe`).
+IMU payloads are not decoded on Zenoh's threads: a subscriber callback only files the payload in an
+inbox (bounded by `inbox_bytes`; what does not fit is counted as `dropped_overload`, never silently
+lost), and the link's decoder thread takes the inbox every `window_s` and decodes it with numpy over
+all its payloads at once (watch_protocol.decode_imu_many). With `merge=True` (the station's choice)
+one watch's consecutive batches of a window are delivered as one ImuBatch (the bus's merge rule:
+the first's seq and start time, every sample in order), so what follows handles one object per
+watch and window instead of one per message; `counts["delivered"]` still counts wire batches.
+
+Events go to listeners, called on the link's threads (its decoder, Zenoh's for liveliness and
+profiles) with the link's lock held: a listener must be quick and never block (put on a queue,
+`loop.call_soon_threadsafe`).
 """
 from __future__ import annotations
 
@@ -23,6 +32,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol, Union
+
+import numpy as np
 
 from drivers import watch_protocol as wp
 from drivers.wire import ProtocolError
@@ -65,7 +76,8 @@ class WatchLink:
     def __init__(self, session: Any, *, station_id: str = "gcs1", clock: Callable[[], float] | None = None,
                  fetch_profiles: bool = True, reorder_window: int = 8, hold_s: float = 0.3,
                  silence_s: float = 3.0, profile_timeout_s: float = 2.0, profile_tries: int = 3,
-                 subscribe: str = "per_watch") -> None:
+                 subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.05,
+                 inbox_bytes: int = 64 * 2 ** 20) -> None:
         if subscribe not in ("per_watch", "wildcard"):
             raise ValueError(f"subscribe '{subscribe}' is not one of per_watch, wildcard")
         self.subscribe = subscribe
@@ -95,6 +107,16 @@ class WatchLink:
         self._tags_pub: Any = None
         self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="watch-profile")
         self._closed = False
+        self.merge = merge
+        self.window_s = float(window_s)
+        self.inbox_bytes = int(inbox_bytes)
+        self._inbox: list[tuple[str, bytes, float]] = []
+        self._inbox_size = 0
+        self._inbox_overflow = 0
+        self._inbox_lock = threading.Lock()
+        self._stop_decoding = threading.Event()
+        self._window: dict[str, list[ImuBatch]] | None = None  # batches of the window being decoded (merge)
+        self._decoder: threading.Thread | None = None
 
     # ------------------------------------------------------------ lifecycle
 
@@ -109,6 +131,8 @@ class WatchLink:
             s.liveliness().declare_subscriber(wp.ALIVE_ALL, self._on_alive, history=True),
         ]
         self._tags_pub = s.declare_publisher(wp.TAGS_KEY.format(station_id=self.station_id))
+        self._decoder = threading.Thread(target=self._decode_loop, name="watch-decode", daemon=True)
+        self._decoder.start()
         return self
 
     def close(self) -> None:
@@ -118,6 +142,9 @@ class WatchLink:
         self._imu_subs = {}
         undeclare_all([*self._handles, *subs, self._tags_pub])
         self._handles, self._tags_pub = [], None
+        self._stop_decoding.set()
+        if self._decoder is not None and self._decoder is not threading.current_thread():
+            self._decoder.join(timeout=2.0)
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> "WatchLink":
@@ -176,30 +203,121 @@ class WatchLink:
                         kind, watch_id or "?", message)
 
     def _on_imu(self, sample: Any) -> None:
+        """On Zenoh's thread: file the payload, nothing more (the decoder thread does the rest)."""
         now = self.clock()
+        payload = sample.payload.to_bytes()
         key = str(sample.key_expr)
+        with self._inbox_lock:
+            if self._inbox_size + len(payload) > self.inbox_bytes:
+                self._inbox_overflow += 1
+                return
+            self._inbox.append((key, payload, now))
+            self._inbox_size += len(payload)
+
+    def _decode_loop(self) -> None:
+        while not self._stop_decoding.wait(self.window_s):
+            try:
+                self.drain()
+            except Exception:  # noqa: BLE001  the link must outlive any one bad window
+                log.exception("watch link: decoding a window of IMU batches failed")
+
+    def drain(self) -> None:
+        """Decode and deliver what the inbox holds now (the decoder thread calls it every `window_s`)."""
+        with self._inbox_lock:
+            items, self._inbox = self._inbox, []
+            overflow, self._inbox_overflow = self._inbox_overflow, 0
+            self._inbox_size = 0
+        if not items and not overflow:
+            return
         with self._lock:
             if self._closed:
                 return
-            self.counts["received"] += 1
-            key_id = self._key_ids.get(key, "")
-            if key_id == "":
-                key_id = self._key_ids[key] = wp.watch_id_from_key(key)
-                if len(self._key_ids) > 100_000:  # someone sprays keys: forget them
-                    self._key_ids.clear()
+            self.counts["received"] += len(items) + overflow
+            if overflow:
+                self.counts["dropped_overload"] += overflow
+                if "overload" not in self._logged:
+                    self._logged.add("overload")
+                    log.warning("watch link: the inbox is full (%d bytes): IMU batches are dropped and "
+                                "counted (stats dropped_overload); the station cannot keep up", self.inbox_bytes)
+            self._window = {} if self.merge else None
+            try:
+                self._ingest(items)
+            finally:
+                self._emit_window()
+
+    def _key_id(self, key: str) -> str | None:
+        key_id = self._key_ids.get(key, "")
+        if key_id == "":
+            key_id = self._key_ids[key] = wp.watch_id_from_key(key)
+            if len(self._key_ids) > 100_000:  # someone sprays keys: forget them
+                self._key_ids.clear()
+        return key_id
+
+    def _ingest(self, items: list[tuple[str, bytes, float]]) -> None:
+        ids: list[str] = []
+        keep: list[int] = []
+        for j, (key, _, _) in enumerate(items):
+            key_id = self._key_id(key)
             if key_id is None:
                 self._bad("bad_key", None, f"key {key!r}")
-                return
-            try:
-                batch = wp.decode_imu(sample.payload.to_bytes(), arrival_s=now)
-            except ProtocolError as e:
-                self._bad(e.kind, key_id, str(e))
-                return
-            if batch.watch_id != key_id:
-                self._bad("id_mismatch", key_id, f"payload says {batch.watch_id!r}")
-                return
-            self._see(key_id, now, battery_pct=batch.battery_pct)
-            self._sequence(key_id, batch, now)
+            else:
+                keep.append(j)
+                ids.append(key_id)
+        items = [items[j] for j in keep]
+        groups, rejected = wp.decode_imu_many([it[1] for it in items], ids)
+        for i in rejected:  # one by one, for decode_imu to say what is wrong
+            self._ingest_one(ids[i], items[i][1], items[i][2])
+        rows = [(i, g, r) for g in groups for r, i in enumerate(g.index.tolist())]
+        if len(groups) > 1:
+            rows.sort(key=lambda x: x[0])  # arrival order, as one by one
+        seq_state, counts = self._seq, self.counts
+        for i, g, r in rows:
+            wid, now = ids[i], items[i][2]
+            self._see(wid, now, battery_pct=float(g.battery_pct[r]))
+            batch = _batch_of(wid, (g, r), now)
+            st = seq_state.get(wid)
+            if st is None:
+                st = seq_state[wid] = _WatchSeq()
+            if st.next == batch.seq and not st.pending:  # the usual case, _sequence's d == 0 without gaps
+                st.recent.append(batch.seq)
+                st.next = (batch.seq + 1) % _SEQ_MOD
+                counts["delivered"] += 1
+                self._out(batch)
+            else:
+                self._sequence(wid, batch, now)
+
+    def _ingest_one(self, key_id: str, payload: bytes, now: float) -> None:
+        try:
+            batch = wp.decode_imu(payload, arrival_s=now)
+        except ProtocolError as e:
+            self._bad(e.kind, key_id, str(e))
+            return
+        if batch.watch_id != key_id:
+            self._bad("id_mismatch", key_id, f"payload says {batch.watch_id!r}")
+            return
+        self._see(key_id, now, battery_pct=batch.battery_pct)
+        self._sequence(key_id, batch, now)
+
+    def _out(self, batch: ImuBatch) -> None:
+        if self._window is None:
+            self._emit(batch)
+        else:
+            self._window.setdefault(batch.watch_id, []).append(batch)
+
+    def _emit_window(self) -> None:
+        """Each watch's batches of the window, merged into contiguous runs."""
+        window, self._window = self._window or {}, None
+        for batches in window.values():
+            run = [batches[0]]
+            units = batches[0].n
+            for b in batches[1:]:
+                if len(run) < MAX_MERGE and _continues(run[0], units, b):
+                    run.append(b)
+                    units += b.n
+                else:
+                    self._emit(_merged(run))
+                    run, units = [b], b.n
+            self._emit(_merged(run))
 
     def _see(self, watch_id: str, now: float, *, battery_pct: float = float("nan"), alive: bool | None = None) -> None:
         """Update a watch's status; emit a WatchStatus when it comes online or goes offline."""
@@ -224,7 +342,9 @@ class WatchLink:
                 self._pool.submit(self._fetch_profile, watch_id)
 
     def _sequence(self, wid: str, batch: ImuBatch, now: float) -> None:
-        st = self._seq.setdefault(wid, _WatchSeq())
+        st = self._seq.get(wid)
+        if st is None:
+            st = self._seq[wid] = _WatchSeq()
         if st.next is None:
             st.next = batch.seq
         d = _seq_delta(batch.seq, st.next)
@@ -255,7 +375,7 @@ class WatchLink:
         st.recent.append(batch.seq)
         st.next = (batch.seq + 1) % _SEQ_MOD
         self.counts["delivered"] += 1
-        self._emit(batch)
+        self._out(batch)
 
     def _flush(self, wid: str, st: _WatchSeq) -> None:
         """Give up waiting for a gap: deliver what is pending in order, counting what never came."""
@@ -361,6 +481,37 @@ class WatchLink:
                 self.profiles[watch_id] = profile
                 self.counts["profiles"] += 1
                 self._emit(profile)
+
+
+ImuRowsRef = tuple[wp.ImuRows, int]  # (decoded rows, row)
+
+
+def _batch_of(wid: str, ref: ImuRowsRef, arrival_s: float) -> ImuBatch:
+    g, r = ref
+    s = g.samples[r]
+    return ImuBatch(wid, int(g.seq[r]), float(g.t_watch_s[r]), float(g.rate_hz[r]), s[:, 0:3], s[:, 3:6],
+                    s[:, 6:9] if s.shape[1] == 9 else None, arrival_s, float(g.battery_pct[r]))
+
+
+def _continues(first: ImuBatch, queued_n: int, b: ImuBatch) -> bool:
+    """The bus's merge rule (gcs.bus._imu_can_merge): same rate and sensors, and b starts where the
+    run's next sample would be, within half b's length (a lost batch's gap does not pass)."""
+    if b.rate_hz != first.rate_hz or (b.mag_ut is None) != (first.mag_ut is None):
+        return False
+    return abs((b.t_watch_s - first.t_watch_s) * first.rate_hz - queued_n) < 0.5 * b.n
+
+
+def _merged(run: list[ImuBatch]) -> ImuBatch:
+    if len(run) == 1:
+        return run[0]
+    first, last = run[0], run[-1]
+    mag = None if first.mag_ut is None else np.concatenate([b.mag_ut for b in run])
+    return ImuBatch(first.watch_id, first.seq, first.t_watch_s, first.rate_hz,
+                    np.concatenate([b.acc_m_s2 for b in run]), np.concatenate([b.gyro_rad_s for b in run]),
+                    mag, last.arrival_s, last.battery_pct)
+
+
+MAX_MERGE = 10  # batches in one merged ImuBatch at most (the bus's max_merge)
 
 
 def with_arrival(batch: ImuBatch, arrival_s: float) -> ImuBatch:

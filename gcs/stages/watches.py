@@ -1,11 +1,12 @@
 """Station stage: the smartwatches over Zenoh -> bus "imu", "watch_status", "profile"; bus "tags" -> Zenoh.
 
-Wraps drivers.zenoh_watch.WatchLink on the station's shared Zenoh session. Events arrive on Zenoh's
-threads and are handed to the event loop with `call_soon_threadsafe`, stamped on the station clock;
-IMU batches are never dropped here: the bus merges a lagging consumer's batches per watch and counts
-anything it drops at its memory bound (`station.state.stats["bus"]` = `Bus.stats()`;
-`stats["watch_handoff"]["items_max"]` is the longest backlog handed from Zenoh's threads to the loop
-at once). `station.state.watches` and `.profiles` follow the link (personal fields only with
+Wraps drivers.zenoh_watch.WatchLink on the station's shared Zenoh session (merging each watch's
+batches of a decode window). Events arrive on the link's threads and reach the event loop through
+gcs/stages/_handoff.py (one wake-up per burst, IMU merged per watch, bounded by bytes), stamped on
+the station clock; the bus then merges a lagging consumer's batches per watch. What is dropped at
+any of the three bounds (the link's inbox, the hand-off, the bus) is counted and raises a critical
+`data_dropped` alert (`station.state.stats["watches"]["dropped_overload"]`,
+`stats["watch_handoff"]`, `stats["bus"]` = `Bus.stats()`). `station.state.watches` and `.profiles` follow the link (personal fields only with
 consent), `station.state.stats["watches"]`
 holds its counters (delivered, duplicate, lost, errors per kind, online), and the matcher's tags go
 out on `aerotag/station/<station id>/tags` at most `tags_hz` times a second.
@@ -13,10 +14,10 @@ out on `aerotag/station/<station id>/tags` at most `tags_hz` times a second.
 from __future__ import annotations
 
 import asyncio
-import threading
-from collections import deque
 
-from fusion.types import ImuBatch, WatchProfile, WatchStatus
+from fusion.types import Alert, ImuBatch, WatchProfile, WatchStatus
+from gcs.bus import DROP_REPORT_S
+from gcs.stages._handoff import Handoff
 from gcs.stages._zenoh import acquire_session, release_session
 
 POLL_S = 0.2
@@ -29,7 +30,7 @@ async def watches_stage(station) -> None:
     settings = station.cfg.get("zenoh", {})
     session = acquire_session(station)
     link = WatchLink(session, station_id=station.cfg["station"]["id"], clock=station.clock.now,
-                     fetch_profiles=bool(settings.get("fetch_profiles", True)))
+                     fetch_profiles=bool(settings.get("fetch_profiles", True)), merge=True)
     tags_sub = station.bus.subscribe("tags")
     state = station.state
 
@@ -43,31 +44,28 @@ async def watches_stage(station) -> None:
             state.profiles[item.watch_id] = item
             station.bus.publish("profile", item)
 
-    # One wake-up of the loop per burst, not per batch: call_soon_threadsafe writes to a pipe.
-    pending: deque = deque()
-    scheduled = threading.Event()
-    handoff = state.stats.setdefault("watch_handoff", {"flushes": 0, "items_max": 0})  # backlog before the bus
+    handoff = Handoff(loop, handle)
+    state.stats["watch_handoff"] = handoff.stats
+    reported = [0, 0, -1e9]  # link drops, hand-off drops, when last alerted
 
-    def flush() -> None:
-        scheduled.clear()
-        handoff["flushes"] += 1
-        handoff["items_max"] = max(handoff["items_max"], len(pending))
-        while pending:
-            handle(pending.popleft())
+    def alert_drops() -> None:
+        link_drops, (handoff_drops, samples) = link.counts["dropped_overload"], handoff.dropped()
+        now = station.clock.now()
+        if (link_drops, handoff_drops) != tuple(reported[:2]) and now - reported[2] >= DROP_REPORT_S:
+            reported[:] = [link_drops, handoff_drops, now]
+            station.bus.publish("alert", Alert(
+                now, "data_dropped", f"station overloaded: {link_drops + handoff_drops} watch IMU batches "
+                f"dropped so far ({link_drops} at the link's inbox, {handoff_drops} ({samples} samples) "
+                "before the event loop)", "imu", severity="critical"))
 
-    def on_event(item) -> None:
-        pending.append(item)
-        if not scheduled.is_set():
-            scheduled.set()
-            loop.call_soon_threadsafe(flush)
-
-    link.add_listener(on_event)
+    link.add_listener(handoff.put)
     link.start()
     station.resources["watch_link"] = link
     try:
         while not station.stopping:
             await asyncio.sleep(POLL_S)
             link.poll()
+            alert_drops()
             for wid, status in list(link.statuses.items()):  # last seen and battery between changes
                 if state.watches.get(wid, status).online == status.online:
                     state.watches[wid] = status

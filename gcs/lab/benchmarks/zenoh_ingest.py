@@ -3,7 +3,8 @@
 Reports, per N: batches/s and samples/s delivered, p50/p99 latency (last sample's watch time to the
 decoded ImuBatch, both on this host's clock), the station's CPU (all its threads, Zenoh's included,
 as a share of one core), the watches' CPU, and loss (sent minus delivered, after a drain). Goal
-(issue 3): 1000 watches at 50 Hz with zero loss on under one core.
+(issue 3): 1000 watches at 50 Hz with zero loss on under one core; issue 18: in <= 0.5 core with p99
+<= 500 ms. The link runs as the station runs it (`merge=True`; `--no-merge` for one object per batch).
 
 Watches batch their samples as a Wear OS app does (`--batch-hz`, default 10: 5 samples a batch);
 `--batch-hz 50` is the worst case of one sample per message.
@@ -29,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-hz", type=float, nargs="+", default=[10.0], help="batches/s per watch (default 10)")
     p.add_argument("--duration", type=float, default=5.0, help="seconds of load per run (default 5)")
     p.add_argument("--json", metavar="FILE", help="also write the results here")
+    p.add_argument("--no-merge", action="store_true",
+                   help="deliver one ImuBatch per wire batch (the library default) instead of merging "
+                        "a watch's batches of a decode window (the station's way)")
 
 
 # ---------------------------------------------------------------- the watches' process
@@ -78,20 +82,22 @@ def _publisher(endpoint: str, n_watches: int, rate_hz: float, batch_hz: float, d
 
 # ---------------------------------------------------------------- the station's side
 
-def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float) -> dict:
+def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: bool = True) -> dict:
     from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
     from drivers.zenoh_watch import WatchLink
 
     endpoint = free_tcp_endpoint()
     session = open_session(make_config(listen=[endpoint]))
-    link = WatchLink(session, fetch_profiles=False)
+    link = WatchLink(session, fetch_profiles=False, merge=merge)  # merge: as the station runs it
     lat: list[float] = []
     lock = threading.Lock()
     measuring = threading.Event()
+    k = max(1, int(round(rate_hz / batch_hz)))
 
     def on_event(item) -> None:
+        # a merged batch's first wire batch waited longest: its last sample is at t_watch + (k-1)/rate
         if measuring.is_set() and hasattr(item, "acc_m_s2"):
-            lat.append(time.time() - (item.t_watch_s + (item.n - 1) / item.rate_hz))
+            lat.append(time.time() - (item.t_watch_s + (k - 1) / item.rate_hz))
 
     link.add_listener(on_event)
     link.start()
@@ -136,9 +142,8 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float) -> dict
         link.close()
         session.close()
     lat_ms = np.array(lat) * 1000 if lat else np.array([np.nan])
-    k = max(1, int(round(rate_hz / batch_hz)))
     return {
-        "watches": n, "online": online, "rate_hz": rate_hz, "batch_hz": batch_hz, "samples_per_batch": k,
+        "watches": n, "merge": merge, "online": online, "rate_hz": rate_hz, "batch_hz": batch_hz, "samples_per_batch": k,
         "sent": pub["sent"], "delivered": delivered, "lost": pub["sent"] - delivered,
         "send_rate_msgs_s": round(pub["sent"] / pub["wall_s"]), "target_msgs_s": round(n * batch_hz),
         "msgs_s": round(delivered / pub["wall_s"]), "samples_s": round(delivered * k / pub["wall_s"]),
@@ -156,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
           f"{'p50 ms':>7} {'p99 ms':>7} {'station':>8} {'us/msg':>7} {'watches':>8} {'drain s':>7} {'lost':>5}")
     for batch_hz in args.batch_hz:
         for n in args.watches:
-            r = _one_run(n, args.rate, batch_hz, args.duration)
+            r = _one_run(n, args.rate, batch_hz, args.duration, merge=not args.no_merge)
             results.append(r)
             print(f"{r['watches']:>7} {batch_hz:>7.0f} {r['target_msgs_s']:>8} {r['send_rate_msgs_s']:>7} "
                   f"{r['msgs_s']:>7} {r['samples_s']:>9} {r['latency_p50_ms']:>7} {r['latency_p99_ms']:>7} "
