@@ -10,10 +10,12 @@ The link subscribes to a watch's IMU key when the watch's liveliness token appea
 subscriber per watch: far cheaper in Zenoh than a wildcard once there are many watches);
 `subscribe="wildcard"` hears token-less watches too.
 
-IMU payloads are not decoded on Zenoh's threads: a subscriber callback only files the payload in an
-inbox (bounded by `inbox_bytes`; what does not fit is counted as `dropped_overload`, never silently
-lost), and the link's decoder thread takes the inbox every `window_s` and decodes it with numpy over
-all its payloads at once (watch_protocol.decode_imu_many). With `merge=True` (the station's choice)
+IMU payloads are not decoded on Zenoh's threads. With `receive="channel"` (the default) each watch's
+subscriber queues its samples inside Zenoh (a FIFO channel: no Python call per message, the costly
+part of a callback) and the link's decoder thread pulls them every `window_s`; with
+`receive="callback"` (and for the wildcard subscriber) a callback only files the payload in an inbox
+bounded by `inbox_bytes` (what does not fit is counted as `dropped_overload`, never silently lost).
+Each window is decoded with numpy over all its payloads at once (watch_protocol.decode_imu_many). With `merge=True` (the station's choice)
 one watch's consecutive batches of a window are delivered as one ImuBatch (the bus's merge rule:
 the first's seq and start time, every sample in order), so what follows handles one object per
 watch and window instead of one per message; `counts["delivered"]` still counts wire batches.
@@ -77,7 +79,10 @@ class WatchLink:
                  fetch_profiles: bool = True, reorder_window: int = 8, hold_s: float = 0.3,
                  silence_s: float = 3.0, profile_timeout_s: float = 2.0, profile_tries: int = 3,
                  subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.05,
-                 inbox_bytes: int = 64 * 2 ** 20) -> None:
+                 inbox_bytes: int = 64 * 2 ** 20, receive: str = "channel") -> None:
+        if receive not in ("callback", "channel"):
+            raise ValueError(f"receive '{receive}' is not one of callback, channel")
+        self.receive = receive
         if subscribe not in ("per_watch", "wildcard"):
             raise ValueError(f"subscribe '{subscribe}' is not one of per_watch, wildcard")
         self.subscribe = subscribe
@@ -227,6 +232,8 @@ class WatchLink:
             items, self._inbox = self._inbox, []
             overflow, self._inbox_overflow = self._inbox_overflow, 0
             self._inbox_size = 0
+        if self.receive == "channel":
+            items.extend(self._pull_channels())
         if not items and not overflow:
             return
         with self._lock:
@@ -244,6 +251,28 @@ class WatchLink:
                 self._ingest(items)
             finally:
                 self._emit_window()
+
+    def _pull_channels(self) -> list[tuple[str, bytes, float]]:
+        """What Zenoh queued per watch since the last window. Arrival is stamped at the pull (to
+        within `window_s`: the matcher's arrival-based clock estimate is coarse anyway). Past
+        `inbox_bytes` the rest stays queued in Zenoh (back-pressure to the watches, nothing lost)."""
+        now = self.clock()
+        out = []
+        size = 0
+        for wid, sub in list(self._imu_subs.items()):
+            if sub is None:
+                continue
+            key = wp.IMU_KEY.format(watch_id=wid)
+            for _ in range(CHANNEL_BATCHES):
+                smp = sub.try_recv()
+                if smp is None:
+                    break
+                payload = smp.payload.to_bytes()
+                out.append((key, payload, now))
+                size += len(payload)
+            if size > self.inbox_bytes:
+                break
+        return out
 
     def _key_id(self, key: str) -> str | None:
         key_id = self._key_ids.get(key, "")
@@ -427,7 +456,13 @@ class WatchLink:
 
     def _subscribe_imu(self, watch_id: str) -> None:
         try:
-            sub = self.session.declare_subscriber(wp.IMU_KEY.format(watch_id=watch_id), self._on_imu)
+            if self.receive == "channel":  # Zenoh queues without Python; the decoder pulls each window
+                import zenoh
+
+                handler: Any = zenoh.handlers.FifoChannel(CHANNEL_BATCHES)
+            else:
+                handler = self._on_imu
+            sub = self.session.declare_subscriber(wp.IMU_KEY.format(watch_id=watch_id), handler)
         except Exception as e:  # the session closing under us
             log.debug("cannot subscribe to %s: %s", watch_id, e)
             return
@@ -511,6 +546,7 @@ def _merged(run: list[ImuBatch]) -> ImuBatch:
                     mag, last.arrival_s, last.battery_pct)
 
 
+CHANNEL_BATCHES = 64  # per watch and window (receive="channel"): Zenoh holds the rest, then back-pressures
 MAX_MERGE = 10  # batches in one merged ImuBatch at most (the bus's max_merge)
 
 

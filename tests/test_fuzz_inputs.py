@@ -249,6 +249,156 @@ def test_fuse_reader(lines):
             assert str(e).startswith("line 1")
 
 
+# ---------------------------------------------------------------- many IMU payloads at once
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(1, 8), st.booleans(), edits, st.one_of(st.none(), st.integers(0, 400)),
+                          st.booleans(), st.sampled_from(["w07", "w08"])), min_size=1, max_size=12))
+def test_imu_batch_decoder_accepts_exactly_what_the_one_by_one_decoder_accepts(specs):
+    _count("imu payload lists (decode_imu_many vs decode_imu)")
+    payloads, ids = [], []
+    for n, mag, edits_, cut, fix_crc, key_id in specs:
+        body = _valid_imu(n, mag)[:-4]
+        mutated = _mutate(body, edits_, cut, b"")
+        payloads.append(_with_crc(mutated) if fix_crc else mutated + _valid_imu(n, mag)[-4:])
+        ids.append(key_id)
+    groups, rejected = wp.decode_imu_many(payloads, ids)
+    accepted = {int(i): (g, r) for g in groups for r, i in enumerate(g.index)}
+    assert sorted([*accepted, *rejected]) == list(range(len(payloads)))  # each payload once
+    for i, p in enumerate(payloads):
+        try:
+            one = wp.decode_imu(p)
+            ok = one.watch_id == ids[i]
+        except ProtocolError:
+            ok = False
+        assert (i in accepted) == ok, (i, p)
+        if ok:
+            g, r = accepted[i]
+            assert g.seq[r] == one.seq and g.t_watch_s[r] == one.t_watch_s and g.rate_hz[r] == one.rate_hz
+            np.testing.assert_array_equal(g.samples[r][:, 0:3], one.acc_m_s2)
+            np.testing.assert_array_equal(g.samples[r][:, 3:6], one.gyro_rad_s)
+            assert (g.samples.shape[2] == 9) == (one.mag_ut is not None)
+            assert g.battery_pct[r] == one.battery_pct or (math.isnan(g.battery_pct[r]) and math.isnan(one.battery_pct))
+
+
+# ---------------------------------------------------------------- station configuration
+
+def _config_values():
+    from gcs.config import DEFAULTS
+
+    return [(f"{sec}.{key}", value) for sec, table in DEFAULTS.items() for key, value in table.items()]
+
+
+CONFIG_KEYS = [k for k, _ in _config_values()]
+toml_scalars = (st.booleans() | st.integers(-10 ** 6, 10 ** 6) | st.floats(allow_nan=True, allow_infinity=True)
+                | st.text(max_size=10))
+toml_values = st.recursive(toml_scalars, lambda kids: st.lists(kids, max_size=4), max_leaves=8)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(v)
+
+
+def _check_config(load) -> None:
+    from gcs.config import ConfigError, typed_config
+
+    try:
+        cfg = load()
+    except ConfigError as e:
+        assert str(e) and "Traceback" not in str(e)
+        return
+    typed_config(cfg)  # what was accepted fits the typed sections
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.sampled_from(CONFIG_KEYS + ["web.prot", "nosection.x", "station"]),
+                          toml_values), max_size=5))
+def test_config_files_of_random_values(tmp_path_factory, changes):
+    _count("config files (random values per key)")
+    from gcs.config import load_config
+
+    tables: dict[str, list[str]] = {}
+    for key, value in changes:
+        sec, _, leaf = key.partition(".")
+        tables.setdefault(sec, []).append(f"{leaf or 'x'} = {_toml_value(value)}")
+    text = "".join(f"[{sec}]\n" + "\n".join(dict.fromkeys(lines)) + "\n" for sec, lines in tables.items())
+    p = tmp_path_factory.mktemp("cfg") / "station.toml"
+    p.write_text(text)
+    _check_config(lambda: load_config(p))
+
+
+@settings(max_examples=max(20, N // 5), deadline=None)
+@given(st.binary(max_size=300))
+def test_config_file_of_any_bytes(tmp_path_factory, data):
+    _count("config files (random bytes)")
+    from gcs.config import load_config
+
+    p = tmp_path_factory.mktemp("cfg") / "station.toml"
+    p.write_bytes(data)
+    _check_config(lambda: load_config(p))
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.sampled_from(CONFIG_KEYS + ["web.prot", "x", "web.", ".port", "a.b.c"]),
+                          st.one_of(json_values.map(json.dumps), st.text(max_size=12))), max_size=4))
+def test_set_overrides_of_random_values(items):
+    _count("--set values")
+    from gcs.config import load_config
+
+    _check_config(lambda: load_config(None, [f"{k}={v}" for k, v in items]))
+
+
+# ---------------------------------------------------------------- tlogs
+
+def _valid_tlog() -> bytes:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    mav = mavlink2.MAVLink(None, srcSystem=1)
+    out = b""
+    for i in range(6):
+        for m in (mavlink2.MAVLink_heartbeat_message(2, 3, 128 if i > 2 else 0, 0, 4, 3),
+                  mavlink2.MAVLink_global_position_int_message(i * 100, -353_000_000 + i, 1_491_000_000, 580_000,
+                                                               5000 * i, 10, 0, 0, 9000),
+                  mavlink2.MAVLink_statustext_message(6, f"step {i}".encode())):
+            out += struct.pack(">Q", int((1_437_195_919 + i * 0.2) * 1e6)) + m.pack(mav)
+    return out
+
+
+TLOG = _valid_tlog()
+
+
+@settings(max_examples=max(20, N // 5), deadline=None)
+@given(edits, st.one_of(st.none(), st.integers(0, len(TLOG))), st.binary(max_size=64))
+def test_tlog_import_and_timeline_on_mutated_logs(tmp_path_factory, edits_, cut, extra):
+    _count("tlogs (mutated, import-tlog and read_tlog)")
+    from drivers.tlog import TlogError, read_tlog
+    from gcs.recording.missions import import_tlog
+    from gcs.recording.recorder import RecorderError
+    from gcs.recording.replay import Mission
+
+    d = tmp_path_factory.mktemp("tlog")
+    p = d / "f.tlog"
+    p.write_bytes(_mutate(TLOG, edits_, cut, extra))
+    try:
+        read_tlog(p)
+    except TlogError as e:
+        assert str(e)
+    try:
+        path = import_tlog(p, d / "missions")
+    except RecorderError as e:
+        assert str(e)
+        return
+    with Mission.open(path) as m:  # what was imported opens as a mission, dated sensibly
+        info = m.info()
+        assert info.status == "imported" and math.isfinite(info.started_unix) and info.started_unix > 9e8
+
+
 def test_zz_report_counts(capsys):
     """Not a check: prints how many inputs each target got in this run (pytest -s shows it)."""
     with capsys.disabled():

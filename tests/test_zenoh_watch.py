@@ -311,8 +311,9 @@ def test_per_watch_mode_ignores_keys_of_watches_that_never_declared_a_token(stat
 
 
 def test_a_full_inbox_drops_and_counts_batches_it_cannot_hold_never_silently():
-    # a decoder that wakes only every 30 s and an inbox of ~3 batches: a stalled station
-    s = Station(window_s=30.0, inbox_bytes=3 * 400).start()
+    # a decoder that wakes only every 30 s and an inbox of ~3 batches: a stalled station (the callback
+    # path drops and counts; the channel path holds the rest in Zenoh, back-pressuring the watches)
+    s = Station(window_s=30.0, inbox_bytes=3 * 400, receive="callback").start()
     sess = open_session(make_config(connect=[s.endpoint]))
     try:
         w = SimWatch(sess, "w13").start()

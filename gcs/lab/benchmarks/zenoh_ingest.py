@@ -88,7 +88,8 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
 
     endpoint = free_tcp_endpoint()
     session = open_session(make_config(listen=[endpoint]))
-    link = WatchLink(session, fetch_profiles=False, merge=merge)  # merge: as the station runs it
+    link = WatchLink(session, fetch_profiles=False, merge=merge,  # merge: as the station runs it
+                     receive=os.environ.get("AEROTAG_WATCH_RECEIVE", "callback"))
     lat: list[float] = []
     lock = threading.Lock()
     measuring = threading.Event()
