@@ -108,10 +108,8 @@ def test_demo_page_connects_and_renders_webgl(demo, ctx):
 
 def test_demo_video_streams_to_the_page_with_a_tagged_name(demo, ctx):
     st = demo.station
-    try:
-        demo.wait(lambda: st.state.frame is not None, "a video frame", 60.0)
-    except AssertionError:
-        pytest.skip("gcs demo has no video source wired in (station.state.frame stays None)")
+    # the demo always has a video (its simulated camera): none within a minute is a regression
+    demo.wait(lambda: st.state.frame is not None, "a video frame from the demo's camera", 60.0)
     page = B.open_page(ctx, demo.url("pilot"))
     B.wait_streaming(page, min_fps=1)
 

@@ -192,3 +192,54 @@ def test_merged_batch_time_never_drifts_more_than_half_a_batch_from_the_watch_st
     items = run(go())
     assert [(b.seq, b.n) for b in items] == [(0, 10), (2, 10)]
     assert items[1].t_watch_s == pytest.approx(100.0 + 10 / RATE + 0.06)
+
+
+# ---------------------------------------------------------------- the watch link -> loop hand-off
+
+def test_handoff_from_threads_merges_per_watch_while_the_loop_is_busy_and_keeps_order():
+    import threading
+
+    from fusion.types import WatchStatus
+    from gcs.stages._handoff import Handoff
+
+    async def go():
+        got = []
+        h = Handoff(asyncio.get_running_loop(), got.append)
+        feed = batches("w1", 0, 20) + batches("w2", 0, 20)
+
+        def producer():
+            for b in feed[:20]:
+                h.put(b)
+            h.put(WatchStatus("w1", False, 1.0))
+            for b in feed[20:] + batches("w1", 20, 5):
+                h.put(b)
+
+        t = threading.Thread(target=producer)
+        t.start()
+        t.join()  # the loop did not run meanwhile: everything waits in the hand-off
+        await asyncio.sleep(0)
+        return got, h.stats
+
+    got, stats = run(go())
+    imu = [x for x in got if isinstance(x, ImuBatch)]
+    assert len(imu) < 45 and stats["merged"] > 0 and stats["dropped_items"] == 0
+    np.testing.assert_array_equal(samples(imu, "w1"), np.arange(25 * 5, dtype=np.float32))
+    np.testing.assert_array_equal(samples(imu, "w2"), np.arange(20 * 5, dtype=np.float32))
+    status_at = next(i for i, x in enumerate(got) if not isinstance(x, ImuBatch))
+    # w1's batches after its status change were not merged into an entry from before it
+    assert all(b.seq >= 20 for b in got[status_at + 1:] if isinstance(b, ImuBatch) and b.watch_id == "w1")
+
+
+def test_handoff_past_its_byte_bound_drops_counts_and_never_blocks():
+    from gcs.stages._handoff import Handoff
+
+    async def go():
+        got = []
+        h = Handoff(asyncio.get_running_loop(), got.append, max_bytes=3 * IMU_COALESCING.cost(batches("w", 0, 1)[0]))
+        for b in batches("w1", 0, 3) + batches("w2", 0, 3):
+            h.put(b)
+        await asyncio.sleep(0)
+        return got, h.dropped()
+
+    got, (items, samples_) = run(go())
+    assert len([b for b in got]) >= 1 and items == 3 and samples_ == 15
