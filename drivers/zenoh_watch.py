@@ -143,13 +143,13 @@ class WatchLink:
     def close(self) -> None:
         with self._lock:
             self._closed = True
+        self._stop_decoding.set()  # before undeclaring: the decoder pulls from the subscribers
+        if self._decoder is not None and self._decoder is not threading.current_thread():
+            self._decoder.join(timeout=2.0)
         subs = [h for h in self._imu_subs.values() if h is not None]
         self._imu_subs = {}
         undeclare_all([*self._handles, *subs, self._tags_pub])
         self._handles, self._tags_pub = [], None
-        self._stop_decoding.set()
-        if self._decoder is not None and self._decoder is not threading.current_thread():
-            self._decoder.join(timeout=2.0)
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> "WatchLink":
@@ -546,7 +546,10 @@ def _merged(run: list[ImuBatch]) -> ImuBatch:
                     mag, last.arrival_s, last.battery_pct)
 
 
-CHANNEL_BATCHES = 64  # per watch and window (receive="channel"): Zenoh holds the rest, then back-pressures
+# receive="channel": batches Zenoh holds per watch (25 s of a watch's 10 batches/s). A full FIFO
+# channel blocks Zenoh's receiving thread (back-pressure to the watches' publishers, nothing lost
+# here), so it is sized for a stall of the station, not for steady state.
+CHANNEL_BATCHES = 256
 MAX_MERGE = 10  # batches in one merged ImuBatch at most (the bus's max_merge)
 
 

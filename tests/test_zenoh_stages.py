@@ -68,7 +68,11 @@ def test_station_stages_take_watches_and_video_from_other_processes():
 
     batches, frame = asyncio.run(scenario())
     assert all(isinstance(b, ImuBatch) and b.watch_id == "w01" for b in batches)
-    assert [b.seq for b in batches] == list(range(batches[0].seq, batches[0].seq + 10))
+    # in order and without a gap (the link merges a watch's batches of a decode window into one)
+    assert all(later.seq > earlier.seq for earlier, later in zip(batches, batches[1:]))
+    for earlier, later in zip(batches, batches[1:]):
+        expected = earlier.t_watch_s + earlier.n / earlier.rate_hz
+        assert abs(later.t_watch_s - expected) < 0.5 * later.n / later.rate_hz, (earlier, later)
     assert 0 < batches[0].arrival_s < 30  # stamped on the station clock, not the watch's
     assert station.state.watches["w01"].watch_id == "w01"
     assert station.state.profiles["w01"] == WatchProfile("w01", True, "Ana")
