@@ -10,11 +10,13 @@ The link subscribes to a watch's IMU key when the watch's liveliness token appea
 subscriber per watch: far cheaper in Zenoh than a wildcard once there are many watches);
 `subscribe="wildcard"` hears token-less watches too.
 
-IMU payloads are not decoded on Zenoh's threads. With `receive="channel"` (the default) each watch's
-subscriber queues its samples inside Zenoh (a FIFO channel: no Python call per message, the costly
-part of a callback) and the link's decoder thread pulls them every `window_s`; with
-`receive="callback"` (and for the wildcard subscriber) a callback only files the payload in an inbox
-bounded by `inbox_bytes` (what does not fit is counted as `dropped_overload`, never silently lost).
+IMU payloads are decoded in windows, not one by one. With `receive="callback"` (the default, and
+always for the wildcard subscriber) Zenoh's callback files each payload in an inbox bounded by
+`inbox_bytes` (what does not fit is counted as `dropped_overload`, never silently lost), and the
+callback that finds the window (`window_s`) due decodes the whole inbox; the link's decoder thread
+drains what a quiet link leaves. With `receive="channel"` each watch's subscriber queues inside
+Zenoh (a FIFO channel: no Python call per message; a full channel blocks Zenoh's receiving thread,
+i.e. back-pressure on the whole session) and the decoder thread pulls them every `window_s`.
 Each window is decoded with numpy over all its payloads at once (watch_protocol.decode_imu_many). With `merge=True` (the station's choice)
 one watch's consecutive batches of a window are delivered as one ImuBatch (the bus's merge rule:
 the first's seq and start time, every sample in order), so what follows handles one object per
@@ -79,7 +81,7 @@ class WatchLink:
                  fetch_profiles: bool = True, reorder_window: int = 8, hold_s: float = 0.3,
                  silence_s: float = 3.0, profile_timeout_s: float = 2.0, profile_tries: int = 3,
                  subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.05,
-                 inbox_bytes: int = 64 * 2 ** 20, receive: str = "channel") -> None:
+                 inbox_bytes: int = 64 * 2 ** 20, receive: str = "callback") -> None:
         if receive not in ("callback", "channel"):
             raise ValueError(f"receive '{receive}' is not one of callback, channel")
         self.receive = receive
@@ -120,6 +122,8 @@ class WatchLink:
         self._inbox_overflow = 0
         self._inbox_lock = threading.Lock()
         self._stop_decoding = threading.Event()
+        self._drain_lock = threading.Lock()  # one window decoded at a time, in arrival order
+        self._last_drain_s = -1e18
         self._window: dict[str, list[ImuBatch]] | None = None  # batches of the window being decoded (merge)
         self._decoder: threading.Thread | None = None
 
@@ -218,8 +222,19 @@ class WatchLink:
                 return
             self._inbox.append((key, payload, now))
             self._inbox_size += len(payload)
+            due = now - self._last_drain_s >= self.window_s
+        # the window is due: this thread decodes it (one at a time; the others just file), so the
+        # work runs on Zenoh's threads and gets their share of a busy machine's CPU
+        if due and self._drain_lock.acquire(blocking=False):
+            try:
+                self._drain_window()
+            except Exception:  # noqa: BLE001  never raise into Zenoh
+                log.exception("watch link: decoding a window of IMU batches failed")
+            finally:
+                self._drain_lock.release()
 
     def _decode_loop(self) -> None:
+        """Drains what waits when no new batch comes to do it (a quiet link, the channel path)."""
         while not self._stop_decoding.wait(self.window_s):
             try:
                 self.drain()
@@ -227,11 +242,16 @@ class WatchLink:
                 log.exception("watch link: decoding a window of IMU batches failed")
 
     def drain(self) -> None:
-        """Decode and deliver what the inbox holds now (the decoder thread calls it every `window_s`)."""
+        """Decode and deliver what waits now (the link does it every `window_s` by itself)."""
+        with self._drain_lock:
+            self._drain_window()
+
+    def _drain_window(self) -> None:
         with self._inbox_lock:
             items, self._inbox = self._inbox, []
             overflow, self._inbox_overflow = self._inbox_overflow, 0
             self._inbox_size = 0
+            self._last_drain_s = self.clock()
         if self.receive == "channel":
             items.extend(self._pull_channels())
         if not items and not overflow:
