@@ -393,6 +393,7 @@ def test_tlog_import_and_timeline_on_mutated_logs(tmp_path_factory, edits_, cut,
         path = import_tlog(p, d / "missions")
     except RecorderError as e:
         assert str(e)
+        assert not list((d / "missions").glob("*/mission.db"))  # a refused log leaves no mission
         return
     with Mission.open(path) as m:  # what was imported opens as a mission, dated sensibly
         info = m.info()

@@ -183,7 +183,10 @@ def import_tlog(tlog: str | Path, root: str | Path, *, name: str | None = None, 
     rec = Recorder.create(root, station_id="import", name=name or f"tlog-{tlog.stem}", source=STATUS_IMPORTED,
                           config={"import": {"tlog": tlog.name}})
     try:
-        mlog = mavutil.mavlink_connection(str(tlog), robust_parsing=True)
+        try:
+            mlog = mavutil.mavlink_connection(str(tlog), robust_parsing=True)
+        except Exception as e:  # noqa: BLE001  pymavlink raises what it likes on a garbled log
+            raise RecorderError(f"{tlog}: not readable as a tlog: {e}") from None
         t0 = None
         last_emit = -1e9
         st: dict = {"connected": True}
@@ -246,8 +249,11 @@ def import_tlog(tlog: str | Path, root: str | Path, *, name: str | None = None, 
         rec.flush()
         if n == 0:
             raise RecorderError(f"{tlog}: no vehicle position in this log")
-    finally:
+    except BaseException:
         rec.close()
+        shutil.rmtree(rec.path, ignore_errors=True)  # a log that cannot be imported leaves no mission
+        raise
+    rec.close()
     shutil.copyfile(tlog, rec.tlog_path)
     con = connect(rec.path / DB_NAME)
     try:
