@@ -30,8 +30,8 @@ import numpy as np
 from drivers.sim import human as H
 from drivers.sim.imu import Impairments
 from fusion.types import GeoPoint
+from missions import SCENARIO_DIR  # a package, so an installed wheel has the scenarios too
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "missions" / "scenarios"
 try:  # the vehicle simulator owns the default home; fall back to its value if it is not importable
     from drivers.sim.vehicle import DEFAULT_HOME
 except Exception:  # pragma: no cover

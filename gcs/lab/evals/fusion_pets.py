@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
-    from drivers.datasets import SHARED, DataError, cache_dir, vtest_avi
+    from drivers.datasets import BENCHMARKS, DataError, cache_dir, vtest_avi
 
     path = SCENARIO_DIR / f"{args.scenario}.toml"
     try:
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         if m not in METHODS:
             print(f"gcs eval fusion-pets: unknown method '{m}' (valid: {', '.join(METHODS)})")
             return 2
-    gt = _load_mot(SHARED / "benchmarks" / sc["video"]["gt"])
+    gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
     tracks_path = Path(args.tracks) if args.tracks else cache_dir("pets09") / f"tracks_{sc['video']['tracker']}.txt"
     if not tracks_path.is_file() or tracks_path.stat().st_size == 0:
         try:

@@ -28,11 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
+import fusion.models
 from fusion.types import POSTURES
 
 FRAMES = (20, 30, 40, 50, 60, 70)
 PCA_DIMS = (20, 25, 30, 35, 40, 45, 50)
-DEFAULT_OUT = Path(__file__).resolve().parents[3] / "fusion" / "models" / "posture_eval.json"
+DEFAULT_OUT = Path(fusion.models.__file__).resolve().parent / "posture_eval.json"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -88,13 +88,7 @@ def sequence_data(gt: np.ndarray, ts: np.ndarray, frames: tuple[int, int] | None
 def evaluate(gt_path: str | Path, tracks_path: str | Path, frames: tuple[int, int] | None = None
              ) -> dict[str, float]:
     """MOTA, MOTP, IDF1, IDSW, HOTA (percent where a ratio), plus counts."""
-    import contextlib
-    import io
-
-    # TrackEval prints to stdout at import when an optional dataset loader's dependency (pycocotools,
-    # for BURST) is missing; that would corrupt `--json` output, and we use none of those loaders.
-    with contextlib.redirect_stdout(io.StringIO()):
-        import trackeval
+    from gcs.lab.evals import _trackeval as trackeval
 
     data = sequence_data(load_mot(gt_path), load_mot(tracks_path), frames)
     clear = trackeval.metrics.CLEAR({"PRINT_CONFIG": False}).eval_sequence(data)

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+import fusion.models
 from fusion.types import POSTURES
 
-REPO = Path(__file__).resolve().parents[3]
-MODELS = REPO / "fusion" / "models"
+MODELS = Path(fusion.models.__file__).resolve().parent
 
 
 def add_loop_arguments(p, *, epochs: int, lr: float, batch: int, stem: str, lr_help: str | None = None) -> None:

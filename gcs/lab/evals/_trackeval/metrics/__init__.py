@@ -1,0 +1,3 @@
+from .clear import CLEAR
+from .hota import HOTA
+from .identity import Identity
