@@ -1,26 +1,48 @@
-# Two commands do all set-up on a fresh clone: `make demo` and `make test`.
+# Two commands do all set-up on a fresh clone: `make demo` (the station only) and `make test`
+# (adds training, the lab and the test tools: torch, scikit-learn, playwright, pytest).
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | md5sum | cut -c1-8)
+HASH := $(shell cat pyproject.toml | md5sum | cut -c1-8)
+DEMO_STAMP := $(VENV)/.installed-demo-$(HASH)
+TEST_STAMP := $(VENV)/.installed-test-$(HASH)
 PYTEST_ARGS ?=
+, := ,
 
-.PHONY: demo test bench venv sysdeps data clean
+.PHONY: demo test bench venv venv-test sysdeps data clean
 
-$(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,train]'
-	$(BIN)/pip install -q --no-deps trackeval==1.3.0  # its opencv-python would shadow our headless contrib build
-	rm -f $(VENV)/.installed-*
-	touch $(STAMP)
+# pip -q keeps the log short; each step says what it does and the last line what it installed.
+define pip_install
+	@echo "make: installing $(2) into $(VENV) (pip, $(1)) ..."
+	@t0=$$(date +%s); $(BIN)/pip install -q --disable-pip-version-check -e '$(1)' \
+	  && echo "make: $(2) installed in $$(( $$(date +%s) - t0 )) s; $(VENV) is $$(du -sh $(VENV) | cut -f1)," \
+	          "$$($(BIN)/pip list --format=freeze 2>/dev/null | wc -l) packages"
+endef
 
-venv: $(STAMP)
+$(BIN)/python:
+	@echo "make: creating the virtual environment $(VENV) with $(PYTHON) ..."
+	@$(PYTHON) -m venv $(VENV)
+	@echo "make: updating pip in $(VENV) ..."
+	@$(BIN)/pip install -q --disable-pip-version-check --upgrade pip
+
+$(DEMO_STAMP): pyproject.toml | $(BIN)/python
+	$(call pip_install,.,aerotag and what the station runs (no torch, no test tools))
+	@rm -f $(VENV)/.installed-demo-*
+	@touch $@
+
+$(TEST_STAMP): pyproject.toml | $(BIN)/python
+	$(call pip_install,.[test],aerotag with the test$(,) training and lab extras (torch$(,) scikit-learn$(,) playwright$(,) pytest))
+	@rm -f $(VENV)/.installed-*
+	@touch $@ $(DEMO_STAMP)
+
+venv: $(DEMO_STAMP)
+venv-test: $(TEST_STAMP)
 
 # Debian packages the tests need (browser); installed only when run as root and missing.
 sysdeps:
 	@if [ "$$(id -u)" = 0 ] && ! command -v chromium >/dev/null; then \
+	  echo "make: installing Debian's chromium for the browser tests (apt-get) ..."; \
 	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver; \
 	fi
 
@@ -30,10 +52,10 @@ data: venv
 demo: venv
 	$(BIN)/gcs demo
 
-test: venv sysdeps data
+test: venv-test sysdeps data
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
-bench: venv data
+bench: venv-test data
 	$(BIN)/gcs bench all
 
 clean:
