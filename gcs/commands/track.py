@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     from drivers.video import VideoError, open_source
     from fusion.models import ModelError
+    from gcs.progress import bar
     from gcs.perception import (Perception, PerceptionConfig, load_mot_detections, mot_lines,
                                 track_video, track_video_offline)
 
@@ -96,12 +97,16 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     n = 0
     ids: set[str] = set()
+    total = getattr(source, "frame_count", 0) or None
+    if total and args.max_frames:
+        total = min(total, args.max_frames)
     try:
-        with open(args.output, "w") as out, perception:
+        with open(args.output, "w") as out, perception, bar(f"tracking {source.name}", total) as advance:
             if not args.offline:
                 for frame_no, snaps in track_video(source.frames(), perception,
                                                    max_frames=args.max_frames, detections=public):
                     n += 1
+                    advance()
                     ids.update(s.track_id for s in snaps)
                     for line in mot_lines(frame_no, snaps):
                         out.write(line + "\n")
@@ -109,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
                 def seen(_frame_no, _snaps):
                     nonlocal n
                     n += 1
+                    advance()
 
                 rows = track_video_offline(source.frames(), perception, max_frames=args.max_frames,
                                            detections=public, stitch=not args.no_stitch,
@@ -121,6 +127,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         source.close()
     dt = time.perf_counter() - t0
-    print(f"{n} frames, {len(ids)} track ids, "
-          f"{n / max(dt, 1e-9):.1f} frames/s, {source.stats.corrupt} corrupt frames skipped -> {args.output}")
+    print(f"{n} frames, {len(ids)} track ids, {n / max(dt, 1e-9):.1f} frames/s in {dt:.0f} s, "
+          f"{source.stats.corrupt} corrupt frames skipped -> {args.output}")
     return 0
