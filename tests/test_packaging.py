@@ -187,3 +187,13 @@ def test_data_fetch_reports_a_sha256_mismatch_and_fails(tmp_path):
     assert r.returncode != 0
     assert "sha256 mismatch" in r.stdout + r.stderr
     assert not (tmp_path / "data" / "HAPT.pkl.gz").exists()
+
+
+def test_data_fetch_ends_with_one_line_of_what_is_ready():
+    datasets.flight_tlog()  # cached, so this checks the report, not the network
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "data", "fetch", "flight-tlog"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("gcs data: 1 data set(s) ready in ") and "flight-tlog 5.9 MB" in last
