@@ -13,9 +13,11 @@ PYTEST_ARGS ?=
 .PHONY: demo test bench venv venv-test sysdeps data clean
 
 # pip -q keeps the log short; each step says what it does and the last line what it installed.
+# --no-compile: Python writes the bytecode of the modules a run imports, on first import, instead of
+# pip compiling all ~5000 installed modules up front (most of them never imported).
 define pip_install
 	@echo "make: installing $(2) into $(VENV) (pip, $(1)) ..."
-	@t0=$$(date +%s); $(BIN)/pip install -q --disable-pip-version-check -e '$(1)' \
+	@t0=$$(date +%s); $(BIN)/pip install -q --no-compile --disable-pip-version-check -e '$(1)' \
 	  && echo "make: $(2) installed in $$(( $$(date +%s) - t0 )) s; $(VENV) is $$(du -sh $(VENV) | cut -f1)," \
 	          "$$($(BIN)/pip list --format=freeze 2>/dev/null | wc -l) packages"
 endef
@@ -23,8 +25,8 @@ endef
 $(BIN)/python:
 	@echo "make: creating the virtual environment $(VENV) with $(PYTHON) ..."
 	@$(PYTHON) -m venv $(VENV)
-	@echo "make: updating pip in $(VENV) ..."
-	@$(BIN)/pip install -q --disable-pip-version-check --upgrade pip
+	@$(BIN)/python -c 'import pip, sys; sys.exit(int(pip.__version__.split(".")[0]) < 23)' \
+	  || { echo "make: updating the venv's old pip ..."; $(BIN)/pip install -q --upgrade pip; }
 
 $(DEMO_STAMP): pyproject.toml | $(BIN)/python
 	$(call pip_install,.,aerotag and what the station runs (no torch, no test tools))
