@@ -92,7 +92,9 @@ def test_a_copy_with_nothing_beside_it_reads_only_itself_and_the_cache(tmp_path)
     outside = [p for p in out["opened"]
                if not any(Path(p).resolve().is_relative_to(a.resolve()) for a in allowed)]
     assert outside == []
-    assert not [p for p in out["opened"] if Path(p).is_relative_to(ROOT)], "read the checkout, not the copy"
+    venv = Path(sys.prefix).resolve()  # make test's venv lies inside the checkout: its files are fine
+    assert not [p for p in out["opened"] if Path(p).resolve().is_relative_to(ROOT)
+                and not Path(p).resolve().is_relative_to(venv)], "read the checkout, not the copy"
 
 
 def test_no_source_path_points_above_the_repository():
