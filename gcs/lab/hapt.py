@@ -94,8 +94,8 @@ class _Unpickler(pickle.Unpickler):
         try:
             return _ALLOWED[(module, name)]
         except KeyError:
-            raise HaptError(f"refused: the HAPT pickle names {module}.{name}, which a HAPT file does "
-                            f"not contain (allowed: only the pandas/numpy types of the pinned file)") from None
+            raise HaptError(f"refused: unexpected class {module}.{name} in the HAPT pickle (only the "
+                            f"pandas/numpy types the pinned file holds are allowed)") from None
 
 
 def _frame_columns(frame: _Recorder) -> dict[str, np.ndarray]:
