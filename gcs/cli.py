@@ -85,6 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as e:
+        from gcs.extras import missing_extra_message
+
+        if (msg := missing_extra_message(args.command, e)) is None:
+            raise
+        print(msg, file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

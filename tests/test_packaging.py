@@ -199,3 +199,15 @@ def test_data_fetch_ends_with_one_line_of_what_is_ready():
     assert r.returncode == 0, r.stderr
     last = r.stdout.strip().splitlines()[-1]
     assert last.startswith("gcs data: 1 data set(s) ready in ") and "flight-tlog 5.9 MB" in last
+
+
+def test_a_command_whose_extra_is_missing_says_which_extra_to_install(tmp_path):
+    """`pip install .` has no torch: `gcs train` then names the extra instead of a traceback."""
+    blocker = tmp_path / "torch"  # an import of torch fails as in a venv without the extra
+    blocker.mkdir()
+    (blocker / "__init__.py").write_text("raise ModuleNotFoundError(\"No module named 'torch'\", name='torch')\n")
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}")
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "train", "watch", "--tiny", "--out", str(tmp_path / "out")],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "pip install 'aerotag[train]'" in r.stderr and "Traceback" not in r.stderr
