@@ -16,7 +16,6 @@ summary line at exit gives frames, tracks and tags correct/total.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,7 +89,9 @@ async def _main(args: argparse.Namespace) -> int:
         print(f"gcs demo: {e}")
         return 2
     # the map under the demo: its field's generated orthophoto (scripts/make_demo_orthophoto.py)
-    demo_map = Path(__file__).resolve().parents[2] / "missions" / "maps" / f"{scenario.name}_field.jpg"
+    from missions import MAP_DIR  # package data: an installed wheel has the maps too
+
+    demo_map = MAP_DIR / f"{scenario.name}_field.jpg"
     if not cfg.get("map", {}).get("sources") and demo_map.is_file():
         cfg.setdefault("map", {})["sources"] = [str(demo_map)]
     # The vehicle starts at the scenario's origin and flies where the scenario puts the drone.

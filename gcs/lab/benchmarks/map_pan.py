@@ -29,7 +29,9 @@ def run(args: argparse.Namespace) -> int:
     from ui.scene import SceneInput
 
     origin = GeoPoint(47.3977, 8.5456, 488.0)
-    ortho = Path(__file__).resolve().parents[3] / "missions" / "maps" / "demo_field.jpg"
+    from missions import MAP_DIR
+
+    ortho = MAP_DIR / "demo_field.jpg"
     base = load_base([str(ortho)] if ortho.is_file() else [], origin, half_m=150.0, size_px=1024)
     rng = np.random.default_rng(3)
     states = ("tagged", "tentative", "unknown")
