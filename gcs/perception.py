@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fusion.detect import DetectorConfig, PersonDetector
+from fusion.fixed_lag import FixedLagParams
 from fusion.trackers import TRACKERS, make_tracker, needs_appearance
 from fusion.types import CameraPose, Detection, TrackSnapshot
 
@@ -37,6 +38,11 @@ TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "lo
 # 7.50 instead of 7.85 runs per frame, same accuracy; more where views have empty sky or field);
 # docs/perception.md.
 LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2)
+
+
+# The fixed-lag output's settings (fusion/fixed_lag.py): 3 frames = 0.43 s at PETS09's 7 fps;
+# chosen on PETS09-S2L1 frames 1-397 (docs/perception.md).
+FIXED_LAG = FixedLagParams(lag=3)
 
 
 @dataclass(frozen=True)
@@ -267,6 +273,24 @@ def track_video_offline(source: Iterator, perception: Perception, *, max_frames:
         if on_frame is not None:
             on_frame(frame_no, snaps)
     return mot_rows(postprocess(rec.tracklets(), max_gap=max_gap, do_stitch=stitch))
+
+
+def track_video_fixed_lag(source: Iterator, perception: Perception, *, lag: Any = None,
+                          max_frames: int | None = None,
+                          detections: dict[int, list[Detection]] | None = None
+                          ) -> Iterator[tuple[int, list[TrackSnapshot]]]:
+    """`track_video` through fusion.fixed_lag: each frame's tracks `lag.lag` frames late, with the
+    frames before confirmation and the gaps that closed since (causal; FIXED_LAG by default)."""
+    from fusion.fixed_lag import FixedLagOutput
+
+    out = FixedLagOutput(lag if lag is not None else FIXED_LAG, id_prefix=perception.tracker.id_prefix)
+    ready: list[tuple[int, list[TrackSnapshot]]] = []
+    for _frame_no, _snaps in track_video(
+            source, perception, max_frames=max_frames, detections=detections,
+            on_tracked=lambda fr, snaps: ready.extend(out.observe(fr.seq, perception.tracker, snaps))):
+        yield from ready
+        ready.clear()
+    yield from out.flush()
 
 
 def ego_motion_from_poses(prev: CameraPose | None, cur: CameraPose | None) -> np.ndarray | None:

@@ -117,3 +117,29 @@ def test_lag_frames_from_seconds():
         lag_frames(-0.1, 7.0)
     with pytest.raises(ValueError):
         lag_frames(0.5, 0.0)
+
+
+def test_gcs_track_lag_writes_the_frames_before_confirmation(tmp_path):
+    import subprocess
+    import sys
+
+    from drivers.datasets import PETS_DET, vtest_avi
+
+    def gcs(*args):
+        return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True,
+                              timeout=300)
+
+    common = [str(vtest_avi()), "--max-frames", "12", "--pose", "none", "--detections", str(PETS_DET),
+              "--score", "10"]
+    live, lagged = tmp_path / "live.txt", tmp_path / "lag.txt"
+    assert gcs("track", *common, "-o", str(live)).returncode == 0
+    r = gcs("track", *common, "-o", str(lagged), "--lag", "3")
+    assert r.returncode == 0, r.stderr
+    frames = lambda p: [int(line.split(",")[0]) for line in p.read_text().splitlines()]  # noqa: E731
+    assert min(frames(live)) == 3 and min(frames(lagged)) == 1  # n_init = 3
+    assert max(frames(lagged)) == 12  # the end of the file flushes the held-back frames
+    assert len(frames(lagged)) > len(frames(live))
+    r = gcs("track", "x.avi", "-o", str(tmp_path / "o.txt"), "--lag", "-1")
+    assert r.returncode == 2 and "--lag must be >= 0" in r.stderr
+    r = gcs("track", "x.avi", "-o", str(tmp_path / "o.txt"), "--lag", "3", "--offline")
+    assert r.returncode == 2 and "exclude each other" in r.stderr

@@ -5,7 +5,8 @@ unless --pose none). Output rows: frame (from 1), id, left, top, width, height, 
 By default (ARCHITECTURE.md's contract) the file holds exactly what the station's causal live path
 reports, with the station's detector settings (test-time flip of the unsure tiles). `--offline`
 adds what only a whole file allows: the post-processing of fusion/tracklets.py (tracklet
-stitching, interpolation of short gaps). `--flip-views 0` mirrors every tile.
+stitching, interpolation of short gaps). `--lag N` is causal with N frames of delay
+(fusion/fixed_lag.py). `--flip-views 0` mirrors every tile.
 """
 from __future__ import annotations
 
@@ -41,6 +42,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="not causal: after the station's path, stitch tracklets and interpolate "
                         "gaps over the whole file (higher MOTA on PETS09; not what the station "
                         "reports live)")
+    p.add_argument("--lag", type=int, default=None, metavar="N",
+                   help="fixed-lag output: write each frame N frames late (3 = 0.43 s at 7 fps), "
+                        "with the frames before a track's confirmation and the gaps that closed "
+                        "within the lag (causal, fusion/fixed_lag.py; default: off, the live path)")
     p.add_argument("--online", action="store_true", help=argparse.SUPPRESS)  # the default; kept
     p.add_argument("--no-stitch", action="store_true", help="offline: interpolate gaps only")
     p.add_argument("--max-gap", type=int, default=10, metavar="N",
@@ -56,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from drivers.video import VideoError, open_source
     from fusion.models import ModelError
     from gcs.progress import bar
-    from gcs.perception import (Perception, PerceptionConfig, load_mot_detections, mot_lines,
-                                track_video, track_video_offline)
+    from gcs.perception import (FIXED_LAG, Perception, PerceptionConfig, load_mot_detections,
+                                mot_lines, track_video, track_video_fixed_lag, track_video_offline)
 
     cfg = PerceptionConfig.from_settings(args.cfg)
     det = cfg.detector
@@ -75,6 +80,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.flip_views is not None and args.flip_views < 0:
         print(f"gcs track: --flip-views must be >= 0, got {args.flip_views}", file=sys.stderr)
+        return 2
+    if args.lag is not None and args.lag < 0:
+        print(f"gcs track: --lag must be >= 0 frames, got {args.lag}", file=sys.stderr)
+        return 2
+    if args.lag is not None and args.offline:
+        print("gcs track: --lag and --offline exclude each other", file=sys.stderr)
         return 2
     if args.offline and args.online:
         print("gcs track: --offline and --online exclude each other", file=sys.stderr)
@@ -103,8 +114,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         with open(args.output, "w") as out, perception, bar(f"tracking {source.name}", total) as advance:
             if not args.offline:
-                for frame_no, snaps in track_video(source.frames(), perception,
-                                                   max_frames=args.max_frames, detections=public):
+                frames = track_video(source.frames(), perception, max_frames=args.max_frames,
+                                     detections=public) if args.lag is None else \
+                    track_video_fixed_lag(source.frames(), perception, max_frames=args.max_frames,
+                                          detections=public,
+                                          lag=dataclasses.replace(FIXED_LAG, lag=args.lag))
+                for frame_no, snaps in frames:
                     n += 1
                     advance()
                     ids.update(s.track_id for s in snaps)

@@ -4,8 +4,8 @@ For each configuration (`--configs`, default `sort+flip2 sort+flip deepsort+flip
 whether the detector runs its test-time flip on every tile or, `+flipN`, on at most N unsure tiles as
 the station does live) the whole stack runs as the station runs it (tiled SSDLite,
 tracker, MoveNet on every reported track, both cores) over the 795 frames, dropping boxes under
-40 px (see --min-height). Each run gives two rows: "online", the causal per-frame output the
-station sees, and "offline", the same run after fusion/tracklets.py's stitching and gap
+40 px (see --min-height). Each run gives three rows: "online", the causal per-frame output the
+station sees, "fixed-lag", the causal output held back 3 frames (0.43 s, fusion/fixed_lag.py) and "offline", the same run after fusion/tracklets.py's stitching and gap
 interpolation (what `gcs track --offline` writes; plain `gcs track` writes the online rows). MOTA, IDF1, HOTA and ID switches come from TrackEval
 (gcs eval track) — on the whole sequence and separately on its two halves, because the detector and
 tracker settings were chosen on the first half (frames 1-397) and the second (398-795) is the
@@ -30,7 +30,8 @@ from pathlib import Path
 # ACF scores: below 10 ignored, 10-50 only extend tracks (chosen on frames 1-397 like the rest)
 PUBLIC_DET_MIN_SCORE = 10.0
 PUBLIC_DET_HIGH_SCORE = 50.0
-GOALS = {"MOTA": 80.0, "IDF1": 75.0, "fps": 10.0}
+# issue 16: live (online or fixed-lag <= 0.5 s) MOTA >= 85 and IDF1 >= 80 at >= 10 fps
+GOALS = {"MOTA": 85.0, "IDF1": 80.0, "fps": 10.0}
 VIDEO_FPS = 7.0
 TRAIN = (1, 397)
 TEST = (398, 795)
@@ -76,13 +77,14 @@ def _detector_label(flip: bool, flip_views: int, empty_view_stride: int = 1) -> 
 
 
 def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace, video: Path, out: Path,
-             out_offline: Path) -> dict:
+             out_offline: Path, out_lag: Path) -> dict:
     import dataclasses
 
     from drivers.video import open_source
+    from fusion.fixed_lag import FixedLagOutput
     from fusion.tracklets import TrackRecorder, mot_rows, postprocess
     from gcs.config import load_config
-    from gcs.perception import Perception, PerceptionConfig, mot_lines, track_video
+    from gcs.perception import FIXED_LAG, Perception, PerceptionConfig, mot_lines, track_video
 
     cfg = PerceptionConfig.from_settings(getattr(args, "cfg", None) or load_config())
     det = dataclasses.replace(cfg.detector, min_height_px=args.min_height, flip=flip,
@@ -92,14 +94,22 @@ def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace
     src = open_source(video)
     n = 0
     rec = TrackRecorder()
-    with Perception(cfg) as perception, open(out, "w") as f:
+    lagged = FixedLagOutput(FIXED_LAG)
+
+    def observe(fr, snaps):
+        rec.observe(fr.seq, perception.tracker, fr.image)
+        for g, ss in lagged.observe(fr.seq, perception.tracker, snaps):
+            f_lag.write("".join(line + "\n" for line in mot_lines(g, ss)))
+
+    with Perception(cfg) as perception, open(out, "w") as f, open(out_lag, "w") as f_lag:
         t0, t_cpu0 = time.perf_counter(), time.process_time()
-        for frame_no, snaps in track_video(
-                src.frames(), perception, max_frames=args.max_frames,
-                on_tracked=lambda fr, _s: rec.observe(fr.seq, perception.tracker, fr.image)):
+        for frame_no, snaps in track_video(src.frames(), perception, max_frames=args.max_frames,
+                                           on_tracked=observe):
             n += 1
             f.write("".join(line + "\n" for line in mot_lines(frame_no, snaps)))
         wall, cpu = time.perf_counter() - t0, time.process_time() - t_cpu0
+        for g, ss in lagged.flush():
+            f_lag.write("".join(line + "\n" for line in mot_lines(g, ss)))
     src.close()
     out_offline.write_text("".join(r + "\n" for r in mot_rows(postprocess(rec.tracklets()))))
     return {"frames": n, "wall_s": wall, "fps": n / wall, "cpu_s": cpu,
@@ -141,10 +151,10 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for tracker, flip, flip_views in configs:
         tag = f"{tracker}{'+flip' if flip else ''}{flip_views or ''}"
-        mot, mot_off = out_dir / f"{tag}.txt", out_dir / f"{tag}-offline.txt"
-        speed = _run_one(tracker, flip, flip_views, args, video, mot, mot_off)
+        mot, mot_off, mot_lag = (out_dir / f"{tag}{s}.txt" for s in ("", "-offline", "-fixed-lag"))
+        speed = _run_one(tracker, flip, flip_views, args, video, mot, mot_off, mot_lag)
         last = speed["frames"]
-        for output, path in (("online", mot), ("offline", mot_off)):
+        for output, path in (("online", mot), ("fixed-lag", mot_lag), ("offline", mot_off)):
             whole = evaluate(PETS_GT, path, (1, last))
             halves = {}
             if last >= TEST[1]:
