@@ -151,6 +151,9 @@ class PerceptionSection(_Section):
     id_prefix: str = ""
     tracker_params: dict[str, Any] = {}
     detector: dict[str, Any] = {}
+    # N > 0: the "tracks" published N processed frames late, fuller (fusion/fixed_lag.py); keep
+    # N / the frame rate <= 0.5 s (3 at 7 fps); 0: the causal output
+    fixed_lag_frames: Annotated[int, Meta(ge=0, le=64)] = 0
 
 
 class RecordSection(_Section):

@@ -143,3 +143,58 @@ def test_gcs_track_lag_writes_the_frames_before_confirmation(tmp_path):
     assert r.returncode == 2 and "--lag must be >= 0" in r.stderr
     r = gcs("track", "x.avi", "-o", str(tmp_path / "o.txt"), "--lag", "3", "--offline")
     assert r.returncode == 2 and "exclude each other" in r.stderr
+
+
+@pytest.mark.slow
+def test_station_stage_publishes_each_frame_late_with_its_own_frame():
+    """perception.fixed_lag_frames = 2: "tracks" carries frame k when frame k + 2 is processed, with
+    the people seen in the frames before their tracks were confirmed."""
+    import asyncio
+
+    from drivers.video import open_source
+    from drivers.datasets import vtest_avi
+    from gcs.config import load_config
+    from gcs.stages.perception import perception_stage
+    from gcs.station import Station
+
+    src = open_source(vtest_avi())
+    clip = [f for _, f in zip(range(6), src.frames())]
+    src.close()
+
+    async def go():
+        cfg = load_config(None, ["tracker.name=sort", "perception.fixed_lag_frames=2",
+                                 "perception.pose=none"])
+        station = Station(cfg)
+        out = station.bus.subscribe("tracks")
+        station.add_stage("perception", perception_stage, restart=False)
+        runner = asyncio.create_task(station.run())
+        while "perception" not in station.resources:
+            await asyncio.sleep(0.05)
+        for i, f in enumerate(clip, start=1):
+            station.bus.publish("frame", f)
+            while station.state.stats.get("perception", {}).get("frames", 0) < i:
+                await asyncio.sleep(0.02)
+        results = []
+        while True:
+            try:
+                results.append(out.get_nowait())
+            except Exception:
+                break
+        station.stop()
+        await runner
+        return results
+
+    results = asyncio.run(go())
+    assert [frame.seq for frame, _ in results] == [1, 2, 3, 4]  # 5 and 6 are still held back
+    assert len(results[0][1]) >= 2  # frame 1: before any track was confirmed (n_init 3), reported
+    assert all(s.time_since_update == 0 for _, snaps in results for s in snaps)
+
+
+def test_a_bad_fixed_lag_setting_is_refused():
+    from gcs.stages.perception import fixed_lag_output
+
+    for bad in (-1, 0.5, "3", True):
+        with pytest.raises(ValueError, match="fixed_lag_frames"):
+            fixed_lag_output({"perception": {"fixed_lag_frames": bad}})
+    assert fixed_lag_output({"perception": {}}) is None
+    assert fixed_lag_output({"perception": {"fixed_lag_frames": 3}}, "v").params.lag == 3

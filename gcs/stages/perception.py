@@ -8,7 +8,9 @@ so the stage always processes the newest frame and never builds a backlog. The c
 the last processed frame is handed to the tracker (from the frames' camera poses, or from the
 pictures' background when there are none: gcs/stages/geometry.FrameMotion), and with camera poses
 each track gets its ground position (`TrackSnapshot.ground_en_m`, the box's foot point projected;
-`ground.source`: through the camera pose, or ArUco ground markers, or none). The live Perception is
+`ground.source`: through the camera pose, or ArUco ground markers, or none). With
+`perception.fixed_lag_frames` = N > 0, "tracks" is fusion/fixed_lag.py's output, N frames late
+("detections" and `station.state.tracks` stay those of the newest frame). The live Perception is
 left in `station.resources["perception"]` (the posture stage reads track histories from its
 tracker) and per-frame stats in `station.state.stats["perception"]`.
 """
@@ -17,7 +19,7 @@ from __future__ import annotations
 import asyncio
 import time
 
-from gcs.perception import Perception, PerceptionConfig
+from gcs.perception import FIXED_LAG, Perception, PerceptionConfig
 from gcs.stages.geometry import FrameMotion, GroundPositions
 
 
@@ -31,6 +33,8 @@ async def perception_stage(station) -> None:
     t_start = time.monotonic()
     motion = FrameMotion(station)
     ground = GroundPositions(station.cfg)
+    lagged = fixed_lag_output(station.cfg, perception.tracker.id_prefix)
+    held: dict[int, object] = {}  # processed frame number -> frame, while its tracks are held back
     try:
         while not station.stopping:
             frame = await sub.get()
@@ -47,11 +51,34 @@ async def perception_stage(station) -> None:
                          fps=frames / max(time.monotonic() - t_start, 1e-9))
             station.state.tracks = tracks
             station.bus.publish("detections", (frame, dets))
-            station.bus.publish("tracks", (frame, tracks))
+            if lagged is None:
+                station.bus.publish("tracks", (frame, tracks))
+                continue
+            held[frames] = frame
+            for k, snaps in lagged.observe(frames, perception.tracker, tracks):
+                old = held.pop(k)
+                station.bus.publish("tracks", (old, ground(old, snaps)))
     finally:
         sub.close()
         perception.close()
         station.resources.pop("perception", None)
+
+
+def fixed_lag_output(cfg: dict, id_prefix: str = ""):
+    """The `perception.fixed_lag_frames` setting (0 or absent: off, "tracks" is the causal output
+    of each frame; N > 0: "tracks" carries each processed frame N frames late, with the frames
+    before a track's confirmation and the gaps that closed since, fusion/fixed_lag.py). Keep
+    N / the processed frame rate <= 0.5 s: at 7 fps, 3."""
+    import dataclasses
+
+    from fusion.fixed_lag import FixedLagOutput
+
+    n = cfg.get("perception", {}).get("fixed_lag_frames", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+        raise ValueError(f"perception.fixed_lag_frames must be a whole number of frames >= 0, got {n!r}")
+    if n == 0:
+        return None
+    return FixedLagOutput(dataclasses.replace(FIXED_LAG, lag=n), id_prefix=id_prefix)
 
 
 def _step(perception: Perception, image, ego):
