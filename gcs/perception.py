@@ -42,7 +42,16 @@ LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2)
 
 # The fixed-lag output's settings (fusion/fixed_lag.py): 3 frames = 0.43 s at PETS09's 7 fps;
 # chosen on PETS09-S2L1 frames 1-397 (docs/perception.md).
-FIXED_LAG = FixedLagParams(lag=3)
+FIXED_LAG = FixedLagParams(lag=3, report_lost=0)
+# ... and the tracker under it: a track confirmed one frame later costs nothing once the frames
+# before confirmation are reported anyway, and drops more of the short false tracks
+FIXED_LAG_TRACKER: dict[str, Any] = {"n_init": 4}
+
+
+def fixed_lag_tracker(lag: int) -> dict[str, Any]:
+    """FIXED_LAG_TRACKER for a lag of `lag` frames: a later confirmation only where the lag
+    still reaches back to the track's first frame (n_init - 1 <= lag), else TRACKER_DEFAULTS'."""
+    return dict(FIXED_LAG_TRACKER) if lag >= FIXED_LAG_TRACKER["n_init"] - 1 else {}
 
 
 @dataclass(frozen=True)

@@ -147,8 +147,8 @@ def test_gcs_track_lag_writes_the_frames_before_confirmation(tmp_path):
 
 @pytest.mark.slow
 def test_station_stage_publishes_each_frame_late_with_its_own_frame():
-    """perception.fixed_lag_frames = 2: "tracks" carries frame k when frame k + 2 is processed, with
-    the people seen in the frames before their tracks were confirmed."""
+    """perception.fixed_lag_frames = 3: "tracks" carries frame k when frame k + 3 is processed, with
+    the people seen in the frames before their tracks were confirmed (n_init 4 under the lag)."""
     import asyncio
 
     from drivers.video import open_source
@@ -158,11 +158,11 @@ def test_station_stage_publishes_each_frame_late_with_its_own_frame():
     from gcs.station import Station
 
     src = open_source(vtest_avi())
-    clip = [f for _, f in zip(range(6), src.frames())]
+    clip = [f for _, f in zip(range(7), src.frames())]
     src.close()
 
     async def go():
-        cfg = load_config(None, ["tracker.name=sort", "perception.fixed_lag_frames=2",
+        cfg = load_config(None, ["tracker.name=sort", "perception.fixed_lag_frames=3",
                                  "perception.pose=none"])
         station = Station(cfg)
         out = station.bus.subscribe("tracks")
@@ -185,8 +185,8 @@ def test_station_stage_publishes_each_frame_late_with_its_own_frame():
         return results
 
     results = asyncio.run(go())
-    assert [frame.seq for frame, _ in results] == [1, 2, 3, 4]  # 5 and 6 are still held back
-    assert len(results[0][1]) >= 2  # frame 1: before any track was confirmed (n_init 3), reported
+    assert [frame.seq for frame, _ in results] == [1, 2, 3, 4]  # 5 to 7 are still held back
+    assert len(results[0][1]) >= 2  # frame 1: before any track was confirmed, reported
     assert all(s.time_since_update == 0 for _, snaps in results for s in snaps)
 
 

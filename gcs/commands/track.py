@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     from fusion.models import ModelError
     from gcs.progress import bar
     from gcs.perception import (FIXED_LAG, Perception, PerceptionConfig, load_mot_detections,
-                                mot_lines, track_video, track_video_fixed_lag, track_video_offline)
+                                mot_lines, track_video, track_video_fixed_lag, track_video_offline,
+                                fixed_lag_tracker)
 
     cfg = PerceptionConfig.from_settings(args.cfg)
     det = cfg.detector
@@ -95,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
                               flip_views=flip_views)
     cfg = dataclasses.replace(cfg, tracker=args.tracker or cfg.tracker, detector=det,
                               pose=None if args.pose == "none" else args.pose, threads=args.threads)
+    if args.lag is not None:
+        cfg = dataclasses.replace(cfg, tracker_params={**cfg.tracker_params, **fixed_lag_tracker(args.lag)})
     try:
         public = None
         if args.detections:

@@ -17,23 +17,29 @@ tracker) and per-frame stats in `station.state.stats["perception"]`.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 
-from gcs.perception import FIXED_LAG, Perception, PerceptionConfig
+from gcs.perception import FIXED_LAG, Perception, PerceptionConfig, fixed_lag_tracker
 from gcs.stages.geometry import FrameMotion, GroundPositions
 
 
 async def perception_stage(station) -> None:
     sub = station.bus.subscribe("frame", policy="latest")
     # loading the models takes a second or more: not on the event loop
-    perception = await asyncio.to_thread(Perception, PerceptionConfig.from_settings(station.cfg))
+    lagged = fixed_lag_output(station.cfg, str(station.cfg.get("perception", {}).get("id_prefix", "")))
+    pc = PerceptionConfig.from_settings(station.cfg)
+    if lagged is not None:  # the fixed-lag output's own tracker settings, under the user's
+        pc = dataclasses.replace(pc, tracker_params={
+            **pc.tracker_params, **fixed_lag_tracker(lagged.params.lag),
+            **station.cfg.get("perception", {}).get("tracker_params", {})})
+    perception = await asyncio.to_thread(Perception, pc)
     station.resources["perception"] = perception
     stats = station.state.stats.setdefault("perception", {})
     frames = 0
     t_start = time.monotonic()
     motion = FrameMotion(station)
     ground = GroundPositions(station.cfg)
-    lagged = fixed_lag_output(station.cfg, perception.tracker.id_prefix)
     held: dict[int, object] = {}  # processed frame number -> frame, while its tracks are held back
     try:
         while not station.stopping:

@@ -38,10 +38,13 @@ TEST = (398, 795)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--configs", nargs="*", default=["sort+flip2", "sort+flip", "deepsort+flip", "sort"],
+    p.add_argument("--configs", nargs="*", default=["sort+flip2+lag", "sort+flip2", "sort+flip",
+                                                    "deepsort+flip", "sort"],
                    help="runs: TRACKER, TRACKER+flip (detector test-time flip on every tile) or "
                         "TRACKER+flipN (flip on at most N unsure tiles; sort+flip2 is the station's "
-                        "live default); default sort+flip2 sort+flip deepsort+flip sort")
+                        "live default), each optionally +lag (the tracker of the fixed-lag output, "
+                        "gcs.perception.FIXED_LAG_TRACKER); default sort+flip2+lag sort+flip2 "
+                        "sort+flip deepsort+flip sort")
     p.add_argument("--pose", default="lightning", choices=["lightning", "thunder", "none"])
     p.add_argument("--max-frames", type=int, default=None, help="only the first N frames (smoke run)")
     p.add_argument("--threads", type=int, default=2)
@@ -77,20 +80,23 @@ def _detector_label(flip: bool, flip_views: int, empty_view_stride: int = 1) -> 
 
 
 def _run_one(tracker: str, flip: bool, flip_views: int, args: argparse.Namespace, video: Path, out: Path,
-             out_offline: Path, out_lag: Path) -> dict:
+             out_offline: Path, out_lag: Path, lag_tracker: bool = False) -> dict:
     import dataclasses
 
     from drivers.video import open_source
     from fusion.fixed_lag import FixedLagOutput
     from fusion.tracklets import TrackRecorder, mot_rows, postprocess
     from gcs.config import load_config
-    from gcs.perception import FIXED_LAG, Perception, PerceptionConfig, mot_lines, track_video
+    from gcs.perception import (FIXED_LAG, FIXED_LAG_TRACKER, Perception, PerceptionConfig, mot_lines,
+                                track_video)
 
     cfg = PerceptionConfig.from_settings(getattr(args, "cfg", None) or load_config())
     det = dataclasses.replace(cfg.detector, min_height_px=args.min_height, flip=flip,
                               flip_views=flip_views)
     cfg = dataclasses.replace(cfg, tracker=tracker, pose=None if args.pose == "none" else args.pose,
                               threads=args.threads, detector=det)
+    if lag_tracker:
+        cfg = dataclasses.replace(cfg, tracker_params={**cfg.tracker_params, **FIXED_LAG_TRACKER})
     src = open_source(video)
     n = 0
     rec = TrackRecorder()
@@ -139,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     from gcs.lab.evals.track import evaluate
 
     try:
-        configs = [_parse_config(c) for c in args.configs]
+        configs = [(*_parse_config(c.removesuffix("+lag")), c.endswith("+lag")) for c in args.configs]
     except ValueError as e:
         print(f"gcs bench tracking: {e}")
         return 2
@@ -149,17 +155,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"PETS09-S2L1 768x576, {os.cpu_count()} CPU cores, load average "
           f"{os.getloadavg()[0]:.1f} at start; pose={args.pose}, min box height {args.min_height} px", flush=True)
     rows = []
-    for tracker, flip, flip_views in configs:
-        tag = f"{tracker}{'+flip' if flip else ''}{flip_views or ''}"
+    for tracker, flip, flip_views, lag_tracker in configs:
+        tag = f"{tracker}{'+flip' if flip else ''}{flip_views or ''}{'+lag' if lag_tracker else ''}"
         mot, mot_off, mot_lag = (out_dir / f"{tag}{s}.txt" for s in ("", "-offline", "-fixed-lag"))
-        speed = _run_one(tracker, flip, flip_views, args, video, mot, mot_off, mot_lag)
+        speed = _run_one(tracker, flip, flip_views, args, video, mot, mot_off, mot_lag, lag_tracker)
         last = speed["frames"]
         for output, path in (("online", mot), ("fixed-lag", mot_lag), ("offline", mot_off)):
             whole = evaluate(PETS_GT, path, (1, last))
             halves = {}
             if last >= TEST[1]:
                 halves = {"train": evaluate(PETS_GT, path, TRAIN), "test": evaluate(PETS_GT, path, TEST)}
-            rows.append({"tracker": tracker, "flip": flip, "flip_views": flip_views, "output": output, **speed, "all": whole,
+            rows.append({"tracker": tracker + ("+lag" if lag_tracker else ""), "flip": flip,
+                         "flip_views": flip_views, "output": output, **speed, "all": whole,
                          **halves})
         print(f"{tag}: {speed['frames']} frames in {speed['wall_s']:.1f} s "
               f"({speed['fps']:.1f} fps, cpu {speed['cpu_s']:.0f} s, "
