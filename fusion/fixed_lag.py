@@ -191,7 +191,6 @@ class FixedLagOutput:
         return out
 
     def _frame(self, f: int) -> list[TrackSnapshot]:
-        p = self.params
         rows: dict[str, TrackSnapshot] = {}
         for s in self._seen.values():
             if not s.confirmed or f < s.first:
