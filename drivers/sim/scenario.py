@@ -104,7 +104,7 @@ class Scenario:
     people: tuple[PersonSpec, ...]
     path: str = ""
     hfov_deg: float | None = None
-    wind: tuple[tuple[str, float], ...] = ()  # [vehicle] wind_* settings (drivers/sim/vehicle.py Wind)
+    wind: tuple[tuple[str, float], ...] = ()  # [vehicle] wind_* settings (drivers/sim/vehicle/flight.py Wind)
 
     @property
     def watches(self) -> tuple[WatchSpec, ...]:

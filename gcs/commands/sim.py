@@ -1,6 +1,6 @@
 """`gcs sim`: only the simulated drone, as its own process, talking MAVLink to a station.
 
-The vehicle is PX4-flavoured (drivers/sim/vehicle.py). Faults can be injected at start or after a
+The vehicle is PX4-flavoured (drivers/sim/vehicle/). Faults can be injected at start or after a
 delay: `--fault deny=takeoff`, `--fault drop-acks=arm`, `--fault drop-acks=all`,
 `--fault silence=5@20` (no MAVLink at all for 5 s from t=20 s), `--fault heartbeat-stop=5` (only the
 autopilot's heartbeats stop), `--fault gps-loss@30`,
