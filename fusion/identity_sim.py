@@ -26,6 +26,7 @@ import numpy as np
 
 from fusion.identity import VideoObs, WatchObs, make_matcher
 from fusion.identity_family import persistent_postures, run_errors
+from fusion.steps import feed
 from fusion.types import POSTURES
 
 WALK = POSTURES.index("walk")
@@ -232,26 +233,8 @@ def simulate(s: SimSetting, seed: int) -> SimRun:
 
 def run_matcher(method: str, events: list, **options) -> list[tuple[float, str, str | None, float]]:
     """Feed an observation stream to a matcher; one (t, track, watch, confidence) per video obs."""
-    m = make_matcher(method, **options)
-    out: list[tuple[float, str, str | None, float]] = []
-    step_t, step = None, []
-
-    def flush():
-        if step:
-            tags = m.add_video_step(step_t, step)
-            out.extend((step_t, o.track_id, tags[o.track_id].watch_id, tags[o.track_id].confidence)
-                       for o in step)
-
-    for e in events:
-        if isinstance(e, WatchObs):
-            m.add_watch(e)
-        else:
-            if e.t_s != step_t:
-                flush()
-                step_t, step = e.t_s, []
-            step.append(e)
-    flush()
-    return out
+    return [(step.t_s, o.track_id, tags[o.track_id].watch_id, tags[o.track_id].confidence)
+            for step, tags in feed(make_matcher(method, **options), events) for o in step.obs]
 
 
 @dataclass

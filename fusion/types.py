@@ -196,6 +196,16 @@ class PostureEstimate:
     subject_id: str  # track id or watch id
     posture: str  # one of POSTURE_LABELS
     probs: tuple[float, ...] = field(default=())  # in POSTURES order, empty when hard-labelled
+    # What identity fusion needs besides the posture, carried here so that it reads this one stream:
+    # video: the track's ground position (local ENU m) at t_s, and the fusion step's time (the
+    # emission's newest frame on the station clock); watch: the motion features of its IMU batch
+    # nearest t_s (fusion.motion) and the station-clock time the watch's t_s corresponds to.
+    en_m: tuple[float, float] | None = None
+    t_step_s: float | None = None
+    acc_lin_m_s2: float | None = None
+    heading_deg: float | None = None
+    arrival_s: float | None = None
+    emission: int = 0  # the posture engine's emission number: its video estimates make one fusion step
 
 
 @dataclass(frozen=True, slots=True)

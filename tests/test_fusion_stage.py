@@ -1,4 +1,4 @@
-"""The fusion stage on a real Station bus: postures (and ground tracks, IMU) in, tags out."""
+"""The fusion stage on a real Station bus: postures (with ground position and watch motion) in, tags out."""
 import asyncio
 
 import numpy as np
@@ -7,17 +7,19 @@ import pytest
 from fusion.identity import VideoObs, WatchObs
 from fusion.identity_sim import SimSetting, simulate
 from fusion.motion import imu_motion
-from fusion.types import POSTURES, Frame, ImuBatch, PostureEstimate, TrackSnapshot
-from gcs.stages.fusion import FusionEngine, fusion_stage
+from fusion.identity_engine import FusionEngine
+from fusion.types import POSTURES, PostureEstimate
+from gcs.stages.fusion import fusion_stage
 from gcs.station import Station
 
 
 def _estimates(run):
     for e in run.events:
         if isinstance(e, WatchObs):
-            yield PostureEstimate(e.t_s, "watch", e.watch_id, e.posture, e.probs)
+            yield PostureEstimate(e.t_s, "watch", e.watch_id, e.posture, e.probs, acc_lin_m_s2=e.acc_lin_m_s2,
+                                  heading_deg=e.heading_deg, arrival_s=e.arrival_s)
         else:
-            yield PostureEstimate(e.t_s, "video", e.track_id, e.posture, e.probs)
+            yield PostureEstimate(e.t_s, "video", e.track_id, e.posture, e.probs, en_m=e.en_m)
 
 
 def test_engine_tags_people_from_posture_estimates():
@@ -62,11 +64,6 @@ def test_stage_publishes_tags_on_the_bus_and_keeps_station_state():
         task = asyncio.create_task(fusion_stage(station))
         await asyncio.sleep(0)
         ests = list(_estimates(run))
-        # one frame's ground tracks and one IMU batch go through the motion inputs too
-        station.bus.publish("tracks", (Frame(0, 0.0, 0.0, np.zeros((2, 2, 3), np.uint8)),
-                                       [TrackSnapshot("v1", (0, 0, 1, 1), 1.0, 1, 1, 0, ground_en_m=(1.0, 2.0))]))
-        station.bus.publish("imu", ImuBatch("w00", 0, 0.0, 50.0, np.tile([0, 0, 9.81], (50, 1)),
-                                            np.zeros((50, 3)), np.tile([0, 20, -40], (50, 1))))
         step_t = None
         for est in ests:
             if est.src == "video" and est.t_s != step_t:

@@ -619,21 +619,22 @@ def test_rerun_with_another_watch_posture_model_reclassifies_the_recorded_imu(cr
     assert r.returncode == 0, r.stderr[-2000:]
     assert "aerotag+posture_watch.onnx:" in r.stdout
     from fusion.types import POSTURE_LABELS
-    from gcs.recording.replay import _watch_postures_from_imu
+    from gcs.recording.replay import _recorded_estimates, _with_watch_postures_from_imu
 
     with Mission.open(copy) as m:
         assert "aerotag+posture_watch.onnx" in m.methods()
         assert set(m.tags_at(m.t1_s, method="aerotag+posture_watch.onnx")) == {f"v{i}" for i in range(8)}
-        rows = _watch_postures_from_imu(m.con, model, 0.5)
+        stream = _with_watch_postures_from_imu(m.con, _recorded_estimates(m.con), model)
         first_watch_t = m.con.execute("SELECT min(t_watch_s) FROM imu WHERE watch_id = 'w00'").fetchone()[0]
-        w00 = [r for r in rows if r[2] == "w00"]
-        assert len(w00) >= 1 and all(r[4] in POSTURE_LABELS and len(json.loads(r[5])) == 4 for r in w00)
-        assert w00[0][3] >= first_watch_t + 6.0 - 0.1  # a window needs 6 s of the watch's samples
-        assert np.allclose(np.diff([r[3] for r in w00]), 0.5, atol=0.05)
-        for t_station, _, _, t_watch, _, _ in w00:  # fed no earlier than the station had that window's end
+        w00 = [(t, e) for t, e in stream if e.subject_id == "w00" and e.probs]
+        assert len(w00) >= 1 and all(e.posture in POSTURE_LABELS and len(e.probs) == 4 for _, e in w00)
+        assert w00[0][1].t_s >= first_watch_t + 6.0 - 0.1  # a window needs 6 s of the watch's samples
+        assert np.allclose(np.diff([e.t_s for _, e in w00]), 0.5, atol=0.25)  # one per live emission (2 Hz)
+        for t_station, e in w00:  # made no earlier than the station had that window's end
             had = m.con.execute("SELECT min(t_s) FROM imu WHERE watch_id = 'w00' AND t_watch_s + (n - 1) / rate_hz "
-                                ">= ? - 1e-6", (t_watch,)).fetchone()[0]
+                                ">= ? - 1e-6", (e.t_s,)).fetchone()[0]
             assert t_station >= had - 1e-9
+            assert e.acc_lin_m_s2 is not None  # with the motion of its IMU, as live
     r = _gcs("missions", "rerun", str(copy), "--method", "aerotag", "--watch-model", str(tmp_path / "none.onnx"))
     assert r.returncode == 1 and "no watch posture model" in r.stderr
 

@@ -85,44 +85,41 @@ def parse_line(text: str, lineno: int):
     raise ObsError(f"{where}: 'src' must be 'video' or 'watch', got {d['src']!r}")
 
 
-def fuse_lines(lines, method: str, out) -> int:
-    """Run one matcher over the lines; writes tags to `out`; returns the number of video lines."""
-    from fusion.identity import VideoObs, WatchObs, make_matcher
+def _observations(lines):
+    """The lines as observations, checked as they are read: the file's video lines in time order, each
+    track at most once per time."""
+    from fusion.identity import VideoObs
 
-    m = make_matcher(method)
-    step_t, step, step_lines = None, [], 0
-    n_video = 0
-
-    def flush():
-        if not step:
-            return
-        tags = m.add_video_step(step_t, step)
-        for o in step:
-            tag = tags[o.track_id]
-            out.write(json.dumps({"t": o.t_s, "track": o.track_id, "watch": tag.watch_id,
-                                  "confidence": round(tag.confidence, 4)}) + "\n")
-
-    last_video_t = -math.inf
+    last_video_t, seen = -math.inf, set()
     for lineno, text in enumerate(lines, 1):
         if not text.strip():
             continue
         o = parse_line(text, lineno)
-        if isinstance(o, WatchObs):
-            m.add_watch(o)
-            continue
-        assert isinstance(o, VideoObs)
-        if o.t_s < last_video_t:
-            raise ObsError(f"line {lineno}: video t={o.t_s} goes back in time (after {last_video_t}); "
-                           "sort the file by t")
-        last_video_t = o.t_s
-        if o.t_s != step_t:
-            flush()
-            step_t, step = o.t_s, []
-        if any(s.track_id == o.track_id for s in step):
-            raise ObsError(f"line {lineno}: track {o.track_id} appears twice at t={o.t_s}")
-        step.append(o)
-        n_video += 1
-    flush()
+        if isinstance(o, VideoObs):
+            if o.t_s < last_video_t:
+                raise ObsError(f"line {lineno}: video t={o.t_s} goes back in time (after {last_video_t}); "
+                               "sort the file by t")
+            if o.t_s != last_video_t:
+                last_video_t, seen = o.t_s, set()
+            if o.track_id in seen:
+                raise ObsError(f"line {lineno}: track {o.track_id} appears twice at t={o.t_s}")
+            seen.add(o.track_id)
+        yield o
+
+
+def fuse_lines(lines, method: str, out) -> int:
+    """Run one matcher over the lines (fusion.steps: one step per video time); writes tags to `out`;
+    returns the number of video lines."""
+    from fusion.identity import make_matcher
+    from fusion.steps import feed
+
+    n_video = 0
+    for step, tags in feed(make_matcher(method), _observations(lines)):
+        for o in step.obs:
+            tag = tags[o.track_id]
+            out.write(json.dumps({"t": o.t_s, "track": o.track_id, "watch": tag.watch_id,
+                                  "confidence": round(tag.confidence, 4)}) + "\n")
+        n_video += len(step.obs)
     return n_video
 
 

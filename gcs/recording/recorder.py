@@ -147,6 +147,17 @@ MIGRATIONS: list[str] = [
     CREATE INDEX truth_people_frame ON truth_people (frame_seq);
     CREATE INDEX truth_people_watch ON truth_people (watch_id);
     """,
+    # 3 -> 4: what identity fusion reads besides the posture (fusion/posture_engine.py), so that a
+    # re-run of fusion reads the very stream the live fusion did
+    """
+    ALTER TABLE postures ADD COLUMN emission INTEGER;
+    ALTER TABLE postures ADD COLUMN t_step_s REAL;
+    ALTER TABLE postures ADD COLUMN east_m REAL;
+    ALTER TABLE postures ADD COLUMN north_m REAL;
+    ALTER TABLE postures ADD COLUMN acc_lin_m_s2 REAL;
+    ALTER TABLE postures ADD COLUMN heading_deg REAL;
+    ALTER TABLE postures ADD COLUMN arrival_s REAL;
+    """,
 ]
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -844,8 +855,16 @@ def _row_profile(rows: dict, t_s: float, p: WatchProfile) -> None:
 
 
 def _row_posture(rows: dict, t_s: float, p: PostureEstimate) -> None:
+    en = p.en_m or (None, None)
     rows.setdefault("postures", []).append((t_s, str(p.src), str(p.subject_id), float(p.t_s), str(p.posture),
-                                            json.dumps([round(float(x), 4) for x in p.probs]) if p.probs else None))
+                                            json.dumps([round(float(x), 4) for x in p.probs]) if p.probs else None,
+                                            int(p.emission), _opt_float(p.t_step_s), _opt_float(en[0]),
+                                            _opt_float(en[1]), _opt_float(p.acc_lin_m_s2), _opt_float(p.heading_deg),
+                                            _opt_float(p.arrival_s)))
+
+
+def _opt_float(x: Any) -> float | None:
+    return None if x is None else float(x)
 
 
 def _opt_str(x: Any) -> str | None:
@@ -900,7 +919,7 @@ _INSERTS = {
     "imu": "INSERT INTO imu VALUES (?,?,?,?,?,?,?,?,?,?,?)",
     "watch_status": "INSERT INTO watch_status VALUES (?,?,?,?,?)",
     "profiles": "INSERT INTO profiles VALUES (?,?,?,?,?,?)",
-    "postures": "INSERT INTO postures VALUES (?,?,?,?,?,?)",
+    "postures": f"INSERT INTO postures VALUES ({','.join('?' * 13)})",
     "tags": "INSERT INTO tags VALUES (?,?,?,?,?,?)",
     "truth": "INSERT INTO truth VALUES (?,?,?)",
     "truth_people": "INSERT INTO truth_people VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",

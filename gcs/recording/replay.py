@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from fusion.detect import box_iou
-from fusion.types import (Alert, CameraIntrinsics, CameraPose, Frame, GeoPoint, PostureEstimate, StationState, Tag,
-                          TrackSnapshot, VehicleState, WatchProfile, WatchStatus)
+from fusion.types import (Alert, CameraIntrinsics, CameraPose, Frame, GeoPoint, ImuBatch, PostureEstimate,
+                          StationState, Tag, TrackSnapshot, VehicleState, WatchProfile, WatchStatus)
 from gcs.recording.recorder import (DB_NAME, LOCK_NAME, SCHEMA_VERSION, STATUS_RECORDING, VIDEO_DIR, MissionNotFound,
                           RecorderError, _meta_get, connect, is_live, recover)
 
@@ -335,14 +335,6 @@ class Mission:
                 return e
         return None
 
-    def prev_event(self, t_s: float, *, kinds: tuple[str, ...] = EVENT_KINDS,
-                   events: list[TimelineEvent] | None = None) -> TimelineEvent | None:
-        best = None
-        for e in events if events is not None else self.events():
-            if e.t_s < t_s - 1e-6 and e.kind in kinds:
-                best = e
-        return best
-
     def purges(self) -> list[str]:
         """The audit lines of the privacy purges done on this mission (gcs/recording/missions.py), oldest first."""
         return [r[0] for r in self.con.execute("SELECT detail FROM events WHERE kind = 'purge' ORDER BY id")]
@@ -383,11 +375,6 @@ class Mission:
         return [(t, p) for t, p in self.con.execute(
             "SELECT t_s, posture FROM postures WHERE subject_id = ? ORDER BY t_s", (subject_id,))]
 
-    def tag_timeline(self, track_id: str, *, method: str = "live") -> list[tuple[float, str | None, float, str]]:
-        return [tuple(r) for r in self.con.execute(
-            "SELECT s.t_s, t.watch_id, t.confidence, t.state FROM tags AS t JOIN tag_sets AS s ON s.id = t.set_id "
-            "WHERE t.track_id = ? AND s.method = ? ORDER BY s.t_s", (track_id, method))]
-
     def truth_by_time(self, *, min_iou: float = 0.3) -> list[tuple[float, dict[str, str | None]]]:
         """Ground truth as (t_s, {track: watch or None}) in time order: the recorded pairs, or else the
         simulator's per-frame people matched to that frame's tracks (box IoU >= min_iou, greedy)."""
@@ -419,12 +406,6 @@ class Mission:
                 result.append((t, match))
         return result
 
-    def truth_at(self, t_s: float, *, window_s: float = 1.0) -> dict[str, str | None]:
-        row = self.con.execute("SELECT max(t_s) FROM truth WHERE t_s <= ? AND t_s > ?",
-                               (t_s, t_s - window_s)).fetchone()
-        if row[0] is None:
-            return {}
-        return dict(self.con.execute("SELECT track_id, watch_id FROM truth WHERE t_s = ?", (row[0],)).fetchall())
 
 
 def _vehicle(row) -> VehicleState:
@@ -455,21 +436,22 @@ def _camera(text: str | None) -> CameraPose | None:
 
 # ---------------------------------------------------------------- re-run fusion
 
-def rerun_fusion(mission: "Mission | str | Path", method: str, *, step_s: float = 0.5,
-                 watch_model: str | Path | None = None, name: str | None = None, **options) -> int:
-    """Re-compute the mission's tags with another fusion method (`fusion.identity` registry), online and
-    causal as live: watch postures are fed when the station had them (recorded t_s) with their own
-    clock, video postures in steps of `step_s` with each track's ground position. With `watch_model`
-    (an ONNX watch posture model) the watch postures are first re-classified from the recorded IMU,
-    each 6 s window fed when the station had its last batch. The tags are stored as tag sets under
-    `name` (default: the method, plus "+<model file>"), replacing an earlier re-run of that name, so
-    review and exports can show them beside the live ones. Returns the number of steps."""
-    from fusion.identity import VideoObs, WatchObs, make_matcher
+def rerun_fusion(mission: "Mission | str | Path", method: str, *, watch_model: str | Path | None = None,
+                 name: str | None = None, **options) -> int:
+    """Re-compute the mission's tags with a fusion method (`fusion.identity` registry). The recorded
+    posture stream goes, emission by emission in the order the live fusion stage read it, through the
+    same engine (fusion.identity_engine) with the live settings (the mission's `fusion` config), so a
+    re-run with the live method reproduces the live tags. With `watch_model` (an ONNX watch posture
+    model) the watch postures are first re-classified from the recorded IMU by the posture engine
+    itself (fusion.posture_engine), each emission made when the live one was, from the batches the
+    station had by then. The tags are stored as tag sets under `name` (default: the method, plus
+    "+<model file>"), replacing an earlier re-run of that name, so review and exports can show them
+    beside the live ones. Returns the number of steps."""
+    from fusion.identity_engine import FusionEngine
 
     if method == "live":
         raise ValueError("'live' is what the station had; pick a fusion method to re-run")
     label = name or (method if watch_model is None else f"{method}+{Path(watch_model).name}")
-    matcher = make_matcher(method, **options)
     if is_live(mission.path if isinstance(mission, Mission) else mission):
         raise RecorderError("this mission is being recorded right now; re-run fusion after the flight")
     own = not isinstance(mission, Mission)
@@ -479,49 +461,34 @@ def rerun_fusion(mission: "Mission | str | Path", method: str, *, step_s: float 
             m.close()
         raise RecorderError("the mission is open read-only: re-run fusion on a writable copy")
     try:
+        live = m.config().get("fusion")
+        engine = FusionEngine.from_settings({**(live if isinstance(live, dict) else {}), "method": method}, **options)
         con = m.con
-        acc_lin = _watch_motion(con)
-        if watch_model is None:
-            rows = con.execute("SELECT t_s, src, subject_id, t_source_s, posture, probs FROM postures "
-                               "ORDER BY t_s").fetchall()
-        else:
-            rows = con.execute("SELECT t_s, src, subject_id, t_source_s, posture, probs FROM postures WHERE "
-                               "src = 'video'").fetchall() + _watch_postures_from_imu(con, Path(watch_model), step_s)
-            rows.sort(key=lambda r: r[0])
-        method_label = label
+        stream = _recorded_estimates(con)
+        if watch_model is not None:
+            stream = _with_watch_postures_from_imu(con, stream, Path(watch_model))
         con.execute("BEGIN IMMEDIATE")
-        con.execute("DELETE FROM tags WHERE set_id IN (SELECT id FROM tag_sets WHERE method = ?)", (method_label,))
-        con.execute("DELETE FROM tag_sets WHERE method = ?", (method_label,))
+        con.execute("DELETE FROM tags WHERE set_id IN (SELECT id FROM tag_sets WHERE method = ?)", (label,))
+        con.execute("DELETE FROM tag_sets WHERE method = ?", (label,))
         steps = 0
-        pending: dict[str, VideoObs] = {}
-        step_end = None
 
-        def flush_step(t_step: float) -> None:
+        def store(t_s: float, tags: list[Tag]) -> None:  # as the live station stored the step's tags
             nonlocal steps
-            if not pending:
-                return
-            tags = matcher.add_video_step(t_step, list(pending.values()))
-            sid = con.execute("INSERT INTO tag_sets (t_s, method) VALUES (?, ?)", (t_step, method_label)).lastrowid
+            sid = con.execute("INSERT INTO tag_sets (t_s, method) VALUES (?, ?)", (t_s, label)).lastrowid
             con.executemany("INSERT INTO tags VALUES (?,?,?,?,?,?)",
                             [(sid, float(tg.t_s), tg.track_id, tg.watch_id, float(tg.confidence), tg.state)
-                             for tg in tags.values()])
-            pending.clear()
+                             for tg in tags])
             steps += 1
 
-        for t_s, src, subj, t_src, post, probs in rows:
-            if step_end is not None and t_s >= step_end:
-                flush_step(step_end)
-                step_end = None
-            p = tuple(json.loads(probs)) if probs else ()
-            if src == "watch":
-                matcher.add_watch(WatchObs(t_src if t_src is not None else t_s, subj, post, p,
-                                           acc_lin_m_s2=acc_lin(subj, t_s)))
-            else:
-                if step_end is None:
-                    step_end = t_s + step_s
-                pending[subj] = VideoObs(t_s, subj, post, p, _ground_at(con, subj, t_s))
-        if step_end is not None:
-            flush_step(step_end)
+        last_t = None
+        for t_s, est in stream:
+            tags = engine.push(est)  # tags of the step this estimate closed: live had them by the last one
+            if tags:
+                store(last_t, tags)
+            last_t = t_s
+        tags = engine.flush()
+        if tags:
+            store(last_t, tags)
         con.execute("COMMIT")
         return steps
     except BaseException:
@@ -533,35 +500,54 @@ def rerun_fusion(mission: "Mission | str | Path", method: str, *, step_s: float 
             m.close()
 
 
-def _watch_postures_from_imu(con: sqlite3.Connection, model_path: Path, step_s: float) -> list[tuple]:
-    """Watch postures re-classified from the recorded IMU: one 6 s window per watch every `step_s` of
-    the watch's clock, as (station t when its last batch had arrived, 'watch', id, watch t, posture, probs)."""
-    from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES, WatchPostureModel, resample
+def _recorded_estimates(con: sqlite3.Connection) -> list[tuple[float, PostureEstimate]]:
+    """The posture stream as the live fusion stage read it: (station time, estimate), in the order
+    published. Missions recorded before the estimates carried what fusion needs get their tracks'
+    ground positions from the tracks table, and a step per capture time."""
+    out: list[tuple[float, PostureEstimate]] = []
+    for (t_s, src, subj, t_src, post, probs, emission, t_step, east, north, acc_lin, heading,
+         arrival) in con.execute("SELECT t_s, src, subject_id, t_source_s, posture, probs, emission, t_step_s, "
+                                 "east_m, north_m, acc_lin_m_s2, heading_deg, arrival_s FROM postures ORDER BY rowid"):
+        old = emission is None
+        en = (east, north) if east is not None else (_ground_at(con, subj, t_s) if old and src == "video" else None)
+        out.append((t_s, PostureEstimate(t_src if t_src is not None else t_s, src, subj, post,
+                                         tuple(json.loads(probs)) if probs else (), en_m=en, t_step_s=t_step,
+                                         acc_lin_m_s2=acc_lin, heading_deg=heading, arrival_s=arrival,
+                                         emission=0 if old else int(emission))))
+    return out
 
-    model = WatchPostureModel(model_path)
-    out: list[tuple] = []
-    watches = [r[0] for r in con.execute("SELECT DISTINCT watch_id FROM imu")]
-    for w in watches:
-        batches = con.execute("SELECT t_s, t_watch_s, rate_hz, n, acc, gyro FROM imu WHERE watch_id = ? "
-                              "ORDER BY t_watch_s, seq", (w,)).fetchall()
-        if not batches:
-            continue
-        rate = float(batches[0][2])
-        acc = np.concatenate([np.frombuffer(b[4], "<f4").reshape(-1, 3) for b in batches])
-        gyro = np.concatenate([np.frombuffer(b[5], "<f4").reshape(-1, 3) for b in batches])
-        t_watch = np.concatenate([b[1] + np.arange(b[3]) / rate for b in batches])
-        t_station = np.concatenate([np.full(b[3], b[0]) for b in batches])  # when the station had the sample
-        a20, g20 = resample(acc, rate, WINDOW_RATE_HZ), resample(gyro, rate, WINDOW_RATE_HZ)
-        hop = max(1, int(round(step_s * WINDOW_RATE_HZ)))
-        ends = np.arange(WINDOW_SAMPLES, len(a20) + 1, hop)
-        if len(ends) == 0:
-            continue
-        idx = ends[:, None] - WINDOW_SAMPLES + np.arange(WINDOW_SAMPLES)[None, :]
-        last = np.minimum(((ends - 1) * rate / WINDOW_RATE_HZ).astype(int), len(t_watch) - 1)
-        labels, probs = model.classify(a20[idx], g20[idx], subjects=[w] * len(ends), t_end_s=t_watch[last].tolist())
-        for k, lab in enumerate(labels):
-            out.append((float(t_station[last[k]]), "watch", w, float(t_watch[last[k]]), lab,
-                        json.dumps([round(float(x), 4) for x in probs[k]])))
+
+def _with_watch_postures_from_imu(con: sqlite3.Connection, stream: list, model_path: Path) -> list:
+    """The recorded video estimates with watch estimates made again from the recorded IMU by a posture
+    engine with the watch model at `model_path`: at each recorded emission, from the batches the
+    station had by then, placed after that emission's video estimates as the live engine places them."""
+    import dataclasses
+
+    from fusion.identity_engine import step_key
+    from fusion.posture_engine import PostureEngine
+    from fusion.watch_posture import WatchPostureModel
+
+    engine = PostureEngine(None, WatchPostureModel(model_path))
+    imu = con.execute("SELECT t_s, watch_id, seq, t_watch_s, arrival_s, rate_hz, n, acc, gyro, mag FROM imu "
+                      "ORDER BY rowid").fetchall()
+    k, out = 0, []
+
+    def emit(t_s: float, emission: int) -> None:
+        nonlocal k
+        while k < len(imu) and imu[k][0] <= t_s:
+            _, w, seq, t_watch, arrival, rate, n, acc, gyro, mag = imu[k]
+            engine.add_imu(ImuBatch(w, int(seq or 0), float(t_watch), float(rate),
+                                    np.frombuffer(acc, "<f4").reshape(-1, 3), np.frombuffer(gyro, "<f4").reshape(-1, 3),
+                                    np.frombuffer(mag, "<f4").reshape(-1, 3) if mag else None,
+                                    arrival_s=float(arrival or 0.0)))
+            k += 1
+        out.extend((t_s, dataclasses.replace(e, emission=emission)) for e in engine.estimate() if e.src == "watch")
+
+    video = [(t_s, e) for t_s, e in stream if e.src == "video"]
+    for i, (t_s, e) in enumerate(video):
+        out.append((t_s, e))
+        if i + 1 == len(video) or step_key(video[i + 1][1]) != step_key(e):
+            emit(t_s, e.emission)  # after the last video estimate of its emission
     return out
 
 
@@ -569,27 +555,3 @@ def _ground_at(con: sqlite3.Connection, track_id: str, t_s: float) -> tuple[floa
     row = con.execute("SELECT east_m, north_m FROM tracks WHERE track_id = ? AND t_s <= ? ORDER BY t_s DESC LIMIT 1",
                       (track_id, t_s)).fetchone()
     return None if row is None or row[0] is None else (row[0], row[1])
-
-
-def _watch_motion(con: sqlite3.Connection):
-    """acc_lin(watch, t): mean | |specific force| - g | of the watch's IMU in the second before t."""
-    cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-
-    def acc_lin(watch_id: str, t_s: float) -> float | None:
-        if watch_id not in cache:
-            ts, vals = [], []
-            for t, blob in con.execute("SELECT t_s, acc FROM imu WHERE watch_id = ? ORDER BY t_s", (watch_id,)):
-                a = np.frombuffer(blob, "<f4").reshape(-1, 3)
-                ts.append(t)
-                vals.append(float(np.mean(np.abs(np.linalg.norm(a, axis=1) - 9.80665))) if len(a) else np.nan)
-            cache[watch_id] = (np.array(ts, float), np.array(vals, float))
-        ts, vals = cache[watch_id]
-        if len(ts) == 0:
-            return None
-        lo, hi = np.searchsorted(ts, t_s - 1.0), np.searchsorted(ts, t_s, side="right")
-        if hi <= lo:
-            return None
-        v = float(np.nanmean(vals[lo:hi]))
-        return None if v != v else v
-
-    return acc_lin
