@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.geodesy import EARTH_RADIUS_M
 from fusion.types import GeoPoint
 
 _MAGIC_V1, _MAGIC_V2 = 0xFE, 0xFD
@@ -133,8 +134,8 @@ class Timeline:
         if not len(self.t_s):
             return {}
         lat0 = float(np.median(self.lat_deg))
-        ns = math.radians(float(self.lat_deg.max() - self.lat_deg.min())) * 6378137.0
-        ew = math.radians(float(self.lon_deg.max() - self.lon_deg.min())) * 6378137.0 * math.cos(math.radians(lat0))
+        ns = math.radians(float(self.lat_deg.max() - self.lat_deg.min())) * EARTH_RADIUS_M
+        ew = math.radians(float(self.lon_deg.max() - self.lon_deg.min())) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
         return {"lat_min": float(self.lat_deg.min()), "lat_max": float(self.lat_deg.max()),
                 "lon_min": float(self.lon_deg.min()), "lon_max": float(self.lon_deg.max()),
                 "north_south_m": ns, "east_west_m": ew,

@@ -20,7 +20,14 @@ from fusion.types import CameraIntrinsics, CameraPose
 
 def camera_rotation(pose: CameraPose) -> np.ndarray:
     """World-from-camera rotation: columns are the camera's x (right), y (down), z (forward) in ENU."""
-    yaw, pitch, roll = (math.radians(a) for a in (pose.yaw_deg, pose.pitch_deg, pose.roll_deg))
+    return rotation_from_angles(pose.yaw_deg, pose.pitch_deg, pose.roll_deg)
+
+
+def rotation_from_angles(yaw_deg: float, pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """`camera_rotation` from the angles: yaw clockwise from north, pitch negative looking down, roll
+    right-positive (fusion.types.CameraPose). The one camera rotation of the house: the ground
+    projection, the simulator's renderer and the 3D scene all use it."""
+    yaw, pitch, roll = (math.radians(float(a)) for a in (yaw_deg, pitch_deg, roll_deg))
     up = np.array([0.0, 0.0, 1.0])
     fwd_h = np.array([math.sin(yaw), math.cos(yaw), 0.0])  # level forward, yaw cw from north
     right = np.array([math.cos(yaw), -math.sin(yaw), 0.0])

@@ -15,7 +15,8 @@ from drivers.maptiles import MapError, MBTiles, Orthophoto, XYZFolder, mercator_
 from fusion.types import GeoPoint
 from ui.map import MapLayer, MapRenderer, camera_footprint, load_base
 from ui.map_panel import ground_hit
-from ui.model import PersonRow, en_to_geo
+from fusion.geodesy import enu_to_geo
+from ui.model import PersonRow
 from ui.scene import SceneInput
 
 ORIGIN = GeoPoint(47.3977, 8.5456, 488.0)
@@ -185,7 +186,7 @@ def test_click_to_act_goes_through_only_for_the_page_in_control():
                 time.sleep(0.05)
             time.sleep(0.5)
             assert [i.name for i in intents] == ["goto"]
-            g = en_to_geo(12.0, -5.0, ORIGIN)
+            g = enu_to_geo(ORIGIN, 12.0, -5.0)
             args = intents[0].args
             assert args["latitude_deg"] == pytest.approx(g.latitude_deg)
             assert args["longitude_deg"] == pytest.approx(g.longitude_deg)

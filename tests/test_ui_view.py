@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 from fusion.types import GeoPoint, Tag, TrackSnapshot, VehicleState, WatchProfile, WatchStatus
 from gcs.stages.web import ViewStateBuilder
 from ui import overlay, panels
-from ui.model import camera_rotation_enu, en_to_geo, geo_to_en, people_rows, point_in_polygon
+from fusion.geodesy import enu_to_geo, geo_to_enu
+from fusion.ground import rotation_from_angles
+from ui.model import people_rows, point_in_polygon
 from ui.roles import ExposureError, Presence, check_exposure, is_loopback
 
 import ui_synthetic as syn
@@ -178,8 +180,8 @@ def test_presence_lists_everyone_in_role_order():
 
 def test_geo_round_trip_and_polygon():
     o = GeoPoint(47.3977, 8.5456, 488.0)
-    g = en_to_geo(120.0, -35.0, o, up_m=30.0)
-    e, n = geo_to_en(g, o)
+    g = enu_to_geo(o, 120.0, -35.0, up_m=30.0)
+    e, n = geo_to_enu(o, g.latitude_deg, g.longitude_deg)
     assert e == pytest.approx(120.0, abs=1e-3) and n == pytest.approx(-35.0, abs=1e-3)
     assert g.absolute_altitude_m == pytest.approx(518.0)
     sq = [(0, 0), (10, 0), (10, 10), (0, 10)]
@@ -189,7 +191,7 @@ def test_geo_round_trip_and_polygon():
 @settings(max_examples=60, deadline=None)
 @given(st.floats(0, 360), st.floats(-90, 30), st.floats(-30, 30))
 def test_camera_rotation_is_proper_and_looks_where_the_angles_say(yaw, pitch, roll):
-    R = camera_rotation_enu(yaw, pitch, roll)
+    R = rotation_from_angles(yaw, pitch, roll)
     assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
     fwd = R[:, 2]
     assert fwd[2] == pytest.approx(math.sin(math.radians(pitch)), abs=1e-9)
@@ -210,8 +212,8 @@ def test_mission_plan_path_and_geofence_exclusions_become_scene_geometry():
     from ui.model import plan_geometry
 
     o = GeoPoint(47.3977, 8.5456, 488.0)
-    wp = en_to_geo(30.0, 40.0, o)
-    corners = [en_to_geo(e, n, o) for e, n in ((10, 10), (20, 10), (20, 20))]
+    wp = enu_to_geo(o, 30.0, 40.0)
+    corners = [enu_to_geo(o, e, n) for e, n in ((10, 10), (20, 10), (20, 20))]
     plan = MissionPlan(items=(MissionItem(22, latitude_deg=0.0, longitude_deg=0.0, altitude_m=10.0),
                               MissionItem(16, latitude_deg=wp.latitude_deg, longitude_deg=wp.longitude_deg,
                                           altitude_m=15.0)),

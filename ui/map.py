@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.types import GeoPoint
-from ui.model import camera_rotation_enu
+from fusion.ground import rotation_from_angles
 from ui.scene import RGB, SELECTED_RGB, SceneInput
 
 log = logging.getLogger("ui.map")
@@ -117,7 +117,7 @@ def camera_footprint(s: SceneInput) -> list[tuple[float, float]] | None:
     e0, n0, u0 = s.drone_enu_m
     if not (u0 > 0 and all(math.isfinite(v) for v in (e0, n0, u0))):
         return None
-    R = camera_rotation_enu(*s.camera_ypr_deg)
+    R = rotation_from_angles(*s.camera_ypr_deg)
     tx = math.tan(math.radians(s.hfov_deg) / 2)
     ty = tx / max(s.aspect, 1e-3)
     out = []

@@ -20,7 +20,7 @@ import numpy as np
 
 from fusion.types import Intent
 from ui.map import MapLayer, MapRenderer, camera_footprint
-from ui.model import en_to_geo
+from fusion.geodesy import enu_to_geo
 
 log = logging.getLogger("ui.map")
 
@@ -147,7 +147,7 @@ class MapPanel:
         args: dict = {"east_m": round(east_m, 2), "north_m": round(north_m, 2)}
         origin = self.page.view.state.origin
         if origin is not None:
-            g = en_to_geo(east_m, north_m, origin)
+            g = enu_to_geo(origin, east_m, north_m)
             args.update(latitude_deg=g.latitude_deg, longitude_deg=g.longitude_deg)
         return args
 

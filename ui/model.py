@@ -14,8 +14,8 @@ from typing import Literal
 
 import numpy as np
 
+from fusion.geodesy import geo_to_enu
 from fusion.types import (
-    Alert,
     CameraPose,
     GeoPoint,
     PostureEstimate,
@@ -27,7 +27,6 @@ from fusion.types import (
 )
 
 TagState = Literal["tagged", "tentative", "unknown", "out_of_view"]
-EARTH_RADIUS_M = 6_378_137.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -139,42 +138,13 @@ def watches_online(watches: Mapping[str, WatchStatus]) -> tuple[int, int]:
 
 # ------------------------------------------------------------------ geometry for the 3D scene
 
-def geo_to_en(point: GeoPoint, origin: GeoPoint) -> tuple[float, float]:
-    """East/north metres of `point` from `origin` (local flat earth: fine over a mission field)."""
-    lat0 = math.radians(origin.latitude_deg)
-    d_lat = math.radians(point.latitude_deg - origin.latitude_deg)
-    d_lon = math.radians(point.longitude_deg - origin.longitude_deg)
-    return d_lon * math.cos(lat0) * EARTH_RADIUS_M, d_lat * EARTH_RADIUS_M
-
-
-def en_to_geo(east_m: float, north_m: float, origin: GeoPoint, up_m: float = 0.0) -> GeoPoint:
-    lat0 = math.radians(origin.latitude_deg)
-    lat = origin.latitude_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = origin.longitude_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(lat0)))
-    return GeoPoint(lat, lon, origin.absolute_altitude_m + up_m)
-
-
-def camera_rotation_enu(yaw_deg: float, pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
-    """3x3 rotation from camera axes (OpenCV: x right, y down, z forward) to ENU.
-
-    Yaw clockwise from north, pitch negative looking down, roll right-positive (fusion.types.CameraPose).
-    """
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
-    fwd = np.array([np.sin(y) * np.cos(p), np.cos(y) * np.cos(p), np.sin(p)])
-    right = np.array([np.cos(y), -np.sin(y), 0.0])
-    down = np.cross(fwd, right)
-    # roll turns right and down about the forward axis
-    right_r = np.cos(r) * right + np.sin(r) * down
-    down_r = -np.sin(r) * right + np.cos(r) * down
-    return np.column_stack([right_r, down_r, fwd])
-
 
 def drone_pose_en(vehicle: VehicleState, camera: CameraPose | None) -> tuple[float, float, float] | None:
     """Where to draw the drone: the camera pose when the frame has one, else telemetry relative to home."""
     if camera is not None:
         return camera.east_m, camera.north_m, camera.up_m
     if vehicle.position is not None and vehicle.home is not None:
-        e, n = geo_to_en(vehicle.position, vehicle.home)
+        e, n = geo_to_enu(vehicle.home, vehicle.position.latitude_deg, vehicle.position.longitude_deg)
         return e, n, vehicle.relative_altitude_m
     return None
 
@@ -199,10 +169,6 @@ def point_in_polygon(p: tuple[float, float], poly: Sequence[Sequence[float]]) ->
     return inside
 
 
-def alert_is_open(alert: Alert) -> bool:
-    return alert.acknowledged_s is None
-
-
 def plan_geometry(plan, origin: GeoPoint) -> tuple[list[tuple[float, float, float]], list[list[tuple[float, float]]]]:
     """A mission plan's path (ENU waypoints) and no-go zones (its geofence's exclusion polygons).
 
@@ -215,14 +181,14 @@ def plan_geometry(plan, origin: GeoPoint) -> tuple[list[tuple[float, float, floa
             continue
         if item.latitude_deg == 0.0 and item.longitude_deg == 0.0:
             continue  # items without a position (takeoff at the current place, ...)
-        e, n = geo_to_en(GeoPoint(item.latitude_deg, item.longitude_deg), origin)
+        e, n = geo_to_enu(origin, item.latitude_deg, item.longitude_deg)
         path.append((e, n, float(item.altitude_m)))
     zones: list[list[tuple[float, float]]] = []
     fence = (getattr(plan, "extra", None) or {}).get("geoFence") or {}
     for poly in fence.get("polygons", []) or []:
         if poly.get("inclusion", True):
             continue
-        pts = [geo_to_en(GeoPoint(float(lat), float(lon)), origin) for lat, lon in poly.get("polygon", [])]
+        pts = [geo_to_enu(origin, float(lat), float(lon)) for lat, lon in poly.get("polygon", [])]
         if len(pts) >= 3:
             zones.append(pts)
     return path, zones

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ui.model import PersonRow, camera_rotation_enu
+from fusion.ground import rotation_from_angles
+from ui.model import PersonRow
 
 RGB = {
     "tagged": (60, 190, 60),
@@ -139,13 +140,13 @@ class SceneView:
         e, n, u = s.drone_enu_m
         yaw, pitch, roll = s.camera_ypr_deg
         self._set(self._drone, "position", (e, n, u))
-        self._set(self._drone, "wxyz", _wxyz_from_matrix(camera_rotation_enu(yaw, 0.0, 0.0)))
+        self._set(self._drone, "wxyz", _wxyz_from_matrix(rotation_from_angles(yaw, 0.0, 0.0)))
         self._set(self._drone, "visible", True)
         vfov = 2 * np.arctan(np.tan(np.radians(s.hfov_deg) / 2) / max(s.aspect, 1e-3))
         self._set(self._frustum, "fov", float(vfov))
         self._set(self._frustum, "aspect", float(s.aspect))
         self._set(self._frustum, "position", (e, n, u))
-        self._set(self._frustum, "wxyz", _wxyz_from_matrix(camera_rotation_enu(yaw, pitch, roll)))
+        self._set(self._frustum, "wxyz", _wxyz_from_matrix(rotation_from_angles(yaw, pitch, roll)))
         self._set(self._frustum, "visible", True)
 
     def _person_nodes(self, key: str):

@@ -27,10 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion.geodesy import enu_to_geo
 from fusion.types import Alert, Frame, GeoPoint, Intent, VehicleState
 from ui import panels
 from ui.controls import Controls
-from ui.model import PersonRow, en_to_geo
+from ui.model import PersonRow
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
 from ui.hud import HudModel, hud_html
 from ui.map import MapLayer
@@ -489,7 +490,7 @@ class Page:
         e, n = float(row.ground_en_m[0]), float(row.ground_en_m[1])
         args: dict = {"track_id": row.track_id, "watch_id": row.watch_id, "east_m": e, "north_m": n}
         if vs.origin is not None:
-            g = en_to_geo(e, n, vs.origin)
+            g = enu_to_geo(vs.origin, e, n)
             args.update(latitude_deg=g.latitude_deg, longitude_deg=g.longitude_deg,
                         absolute_altitude_m=g.absolute_altitude_m)
         return args

@@ -20,6 +20,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
+from fusion.ground import camera_rotation as world_from_camera
 from fusion.types import COCO17, CameraIntrinsics, CameraPose
 
 J = {n: i for i, n in enumerate(COCO17)}
@@ -61,14 +62,9 @@ _OWN = {k: frozenset(PART[p] for p in v) for k, v in KEYPOINT_PARTS.items()}
 
 
 def camera_rotation(pose: CameraPose) -> np.ndarray:
-    """World (ENU) -> camera (x right, y down, z forward) rotation, rows = right, down, forward."""
-    y, p, r = (math.radians(a) for a in (pose.yaw_deg, pose.pitch_deg, pose.roll_deg))
-    f = np.array([math.sin(y) * math.cos(p), math.cos(y) * math.cos(p), math.sin(p)])
-    r0 = np.array([math.cos(y), -math.sin(y), 0.0])
-    d0 = np.cross(f, r0)
-    right = r0 * math.cos(r) + d0 * math.sin(r)
-    down = d0 * math.cos(r) - r0 * math.sin(r)
-    return np.stack([right, down, f])
+    """World (ENU) -> camera (x right, y down, z forward) rotation, rows = right, down, forward: the
+    transpose of fusion.ground.camera_rotation."""
+    return world_from_camera(pose).T
 
 
 def _intrinsics(pose: CameraPose, intrinsics: CameraIntrinsics | None) -> CameraIntrinsics:

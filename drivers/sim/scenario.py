@@ -29,6 +29,7 @@ import numpy as np
 
 from drivers.sim import human as H
 from drivers.sim.imu import Impairments
+from fusion.geodesy import enu_to_geo
 from fusion.types import GeoPoint
 from missions import SCENARIO_DIR  # a package, so an installed wheel has the scenarios too
 
@@ -121,9 +122,7 @@ class Scenario:
         for flying the simulated vehicle there (goto / a mission) and pointing its gimbal."""
         d = self.drone_at(t_s)
         o = self.origin
-        lat = o.latitude_deg + math.degrees(d.north_m / 6378137.0)
-        lon = o.longitude_deg + math.degrees(d.east_m / (6378137.0 * math.cos(math.radians(o.latitude_deg))))
-        return GeoPoint(lat, lon, o.absolute_altitude_m + d.up_m), d
+        return enu_to_geo(o, d.east_m, d.north_m, d.up_m), d
 
     def drone_at(self, t_s: float) -> DronePoint:
         pts = self.drone

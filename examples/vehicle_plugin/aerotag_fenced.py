@@ -17,8 +17,8 @@ import math
 from typing import Any
 
 from drivers.vehicle import CommandDenied, VehicleLink, open_vehicle
+from fusion.geodesy import geo_to_enu
 
-EARTH_RADIUS_M = 6378137.0
 
 
 class FencedVehicle:
@@ -40,9 +40,7 @@ class FencedVehicle:
         home = self.inner.state.home
         if home is None:
             raise CommandDenied("fence: no home position yet, so no fence to check against")
-        dn = math.radians(lat - home.latitude_deg) * EARTH_RADIUS_M
-        de = math.radians(lon - home.longitude_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.latitude_deg))
-        return math.hypot(de, dn)
+        return math.hypot(*geo_to_enu(home, lat, lon))
 
     async def takeoff(self, altitude_m: float | None = None) -> None:
         if altitude_m is not None and altitude_m > self.ceiling_m:

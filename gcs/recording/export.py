@@ -19,18 +19,17 @@ import csv
 import html
 import io
 import json
-import math
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
+from fusion.geodesy import enu_to_geo
 from fusion.types import POSTURE_LABELS, GeoPoint
 from gcs.recording.replay import Mission
 
 EXPORTS = ("mot", "tags", "postures", "geojson", "clip", "report")
-EARTH_RADIUS_M = 6_378_137.0
 
 
 def _utc(m: Mission, t_s: float) -> str:
@@ -118,9 +117,8 @@ def _origin(m: Mission) -> GeoPoint | None:
 
 
 def _en_to_lonlat(e: float, n: float, o: GeoPoint) -> list[float]:
-    lat = o.latitude_deg + math.degrees(n / EARTH_RADIUS_M)
-    lon = o.longitude_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(o.latitude_deg))))
-    return [round(lon, 7), round(lat, 7)]
+    g = enu_to_geo(o, e, n)
+    return [round(g.longitude_deg, 7), round(g.latitude_deg, 7)]
 
 
 def _majority_watch(m: Mission) -> dict[str, tuple[str | None, float]]:

@@ -27,8 +27,9 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 
+from fusion.geodesy import enu_to_geo
 from fusion.types import Alert, GeoPoint, Intent, PostureEstimate, StationState
-from ui.model import en_to_geo, plan_geometry, point_in_polygon
+from ui.model import plan_geometry, point_in_polygon
 
 log = logging.getLogger("gcs.alerts")
 
@@ -82,7 +83,7 @@ class AlertBook:
 def _where(e: float, n: float, origin: GeoPoint | None) -> str:
     text = f"at E {e:.1f} m N {n:.1f} m"
     if origin is not None:
-        g = en_to_geo(e, n, origin)
+        g = enu_to_geo(origin, e, n)
         text += f" ({g.latitude_deg:.6f}, {g.longitude_deg:.6f})"
     return text
 

@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import sys
 import time
 from typing import TYPE_CHECKING
 
 from drivers.vehicle import MissionPlan, NotConnected, VehicleError, VehicleLink
+from fusion.geodesy import enu_to_geo, geo_to_enu
 from fusion.types import Alert, GeoPoint, Intent, VehicleState
 
 if TYPE_CHECKING:
@@ -36,7 +36,6 @@ if TYPE_CHECKING:
 log = logging.getLogger("gcs.stages.vehicle")
 
 LOW_BATTERY_PCT = 20.0
-EARTH_RADIUS_M = 6378137.0
 VEHICLE_INTENTS = frozenset({"arm", "disarm", "takeoff", "land", "rtl", "hold", "goto", "mission_start",
                              "mission_pause", "mission_upload", "gimbal", "point_at", "follow", "photo",
                              "video_start", "video_stop"})
@@ -104,12 +103,10 @@ async def _telemetry(station: "Station", link: VehicleLink) -> None:
 def mission_enu(plan: MissionPlan, home: GeoPoint) -> list[tuple[float, float, float]]:
     """The plan's positioned items as (east, north, up) metres from home, for the map."""
     out = []
-    lat0 = math.radians(home.latitude_deg)
     for it in plan.items:
         if not it.is_nav or (it.latitude_deg == 0.0 and it.longitude_deg == 0.0):
             continue
-        e = math.radians(it.longitude_deg - home.longitude_deg) * EARTH_RADIUS_M * math.cos(lat0)
-        n = math.radians(it.latitude_deg - home.latitude_deg) * EARTH_RADIUS_M
+        e, n = geo_to_enu(home, it.latitude_deg, it.longitude_deg)
         up = it.altitude_m if it.frame != 0 else it.altitude_m - home.absolute_altitude_m  # 0 = AMSL
         out.append((e, n, 0.0 if up != up else up))
     return out
@@ -147,9 +144,8 @@ async def _texts(station: "Station", link: VehicleLink) -> None:
 # ---------------------------------------------------------------- intents
 
 def en_to_geo(origin: GeoPoint, east_m: float, north_m: float) -> tuple[float, float]:
-    lat = origin.latitude_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = origin.longitude_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(origin.latitude_deg))))
-    return lat, lon
+    g = enu_to_geo(origin, east_m, north_m)
+    return g.latitude_deg, g.longitude_deg
 
 
 def _target(station: "Station", args: dict, *, altitude: str) -> tuple[float, float, float]:

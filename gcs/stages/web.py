@@ -23,9 +23,10 @@ import sys
 import time
 from collections import deque
 
+from fusion.geodesy import geo_to_enu
 from fusion.types import PostureEstimate, StationState
-from ui.model import camera_from_vehicle, drone_pose_en, geo_to_en, people_rows, plan_geometry, watches_online
 from ui.map import MapLayer
+from ui.model import camera_from_vehicle, drone_pose_en, people_rows, plan_geometry, watches_online
 from ui.roles import ControlLease, ExposureError, Presence, role_secrets
 from ui.scene import SceneInput, TrailBook
 from ui.tls import TlsError, TlsFiles
@@ -88,7 +89,7 @@ class ViewStateBuilder:
         else:
             ypr = camera_from_vehicle(v)
             aspect, hfov = 16 / 9, self.hfov_deg
-        home_en = geo_to_en(v.home, origin) if v.home is not None and origin is not None else None
+        home_en = geo_to_enu(origin, v.home.latitude_deg, v.home.longitude_deg) if v.home is not None and origin is not None else None
         keys_now = {TrailBook.key_of(r) for r in rows}
         trails = {k: self.trails.get(k) for k in self.trails.keys() if k in keys_now}
         falls = [(a.id, a.position_en_m[0], a.position_en_m[1], a.subject or "", a.acknowledged_s is None)

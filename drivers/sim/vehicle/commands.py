@@ -8,7 +8,7 @@ import time
 from typing import Callable
 
 from drivers.sim.vehicle.command import Command
-from drivers.sim.vehicle.frames import enu_to_geo, geo_to_enu
+from fusion.geodesy import enu_to_geo, geo_to_enu
 from drivers.sim.vehicle.px4 import (
     CAMERA_COMP, GIMBAL_COMP, MAIN_AUTO, MAIN_POSCTL, MODE_NAMES, SUB_LAND, SUB_LOITER,
     SUB_MISSION, SUB_RTL, SUB_TAKEOFF, mavlink, param_int,

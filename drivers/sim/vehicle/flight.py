@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim.vehicle.frames import DEFAULT_HOME, enu_to_geo, wrap180
+from drivers.sim.vehicle.frames import DEFAULT_HOME, wrap180
 from drivers.sim.vehicle.px4 import MAIN_AUTO, MODE_NAMES, SUB_LAND, SUB_LOITER, SUB_MISSION, mavlink
+from fusion.geodesy import enu_to_geo
 from fusion.types import CameraIntrinsics, CameraPose, GeoPoint
 
 

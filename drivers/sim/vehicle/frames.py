@@ -1,4 +1,4 @@
-"""Angles and positions the simulated vehicle reports: local ENU about home, quaternions, wrapped degrees."""
+"""The simulated vehicle's home and angles: quaternions, wrapped degrees (positions: fusion.geodesy)."""
 from __future__ import annotations
 
 import math
@@ -7,19 +7,6 @@ from fusion.types import GeoPoint
 
 # The scenario origin: PX4's default SITL home (Zurich). The one place this constant lives.
 DEFAULT_HOME = GeoPoint(47.3977, 8.5456, 488.0)
-EARTH_RADIUS_M = 6378137.0
-
-
-def enu_to_geo(home: GeoPoint, east_m: float, north_m: float, up_m: float) -> GeoPoint:
-    lat = home.latitude_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = home.longitude_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(home.latitude_deg))))
-    return GeoPoint(lat, lon, home.absolute_altitude_m + up_m)
-
-
-def geo_to_enu(home: GeoPoint, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    north = math.radians(lat_deg - home.latitude_deg) * EARTH_RADIUS_M
-    east = math.radians(lon_deg - home.longitude_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.latitude_deg))
-    return east, north
 
 
 def wrap180(a: float) -> float:

@@ -6,8 +6,9 @@ from __future__ import annotations
 import math
 
 from drivers.sim.vehicle.command import Command
-from drivers.sim.vehicle.frames import euler_to_q, geo_to_enu, q_to_euler, wrap180
+from drivers.sim.vehicle.frames import euler_to_q, q_to_euler, wrap180
 from drivers.sim.vehicle.px4 import GIMBAL_COMP, Component, mavlink, param_int
+from fusion.geodesy import geo_to_enu
 
 
 def _control_id(sys_p: float, comp_p: float, src: tuple[int, int], old: tuple[int, int]) -> tuple[int, int]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drivers.sim.vehicle.frames import geo_to_enu
+from fusion.geodesy import geo_to_enu
 from drivers.sim.vehicle.px4 import MAIN_AUTO, SUB_LOITER, mavlink
 
 
