@@ -35,7 +35,7 @@ from collections import Counter, deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol, Union
+from typing import Any, Union
 
 import numpy as np
 
@@ -50,15 +50,6 @@ WatchEvent = Union[ImuBatch, WatchStatus, WatchProfile]
 Listener = Callable[[WatchEvent], None]
 _SEQ_MOD = 1 << 32
 RESTART_JUMP = 10_000  # a seq this far behind (or ahead of) the expected one is a restarted app
-
-
-class WatchLinkProtocol(Protocol):
-    """What the station needs of a watch link (the Zenoh one here; a replay could be another)."""
-
-    def add_listener(self, fn: Listener) -> None: ...
-    def publish_tags(self, t_s: float, tags: list[Tag]) -> None: ...
-    def poll(self, now_s: float | None = None) -> None: ...
-    def close(self) -> None: ...
 
 
 @dataclass

@@ -216,12 +216,11 @@ class SortTracker:
         return cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2
 
     def track(self, track_id: str) -> Track:
-        """The live track behind a snapshot's id (for skeletons, crops, history)."""
+        """The live track behind a snapshot's id (for its skeletons and boxes)."""
         for t in self.tracks:
             if f"{self.id_prefix}{t.track_id}" == track_id:
                 return t
         raise KeyError(f"no live track {track_id!r}")
 
-    def attach_pose(self, track_id: str, keypoints: np.ndarray, crop: np.ndarray | None = None
-                    ) -> None:
-        self.track(track_id).add_skeleton(keypoints, crop)
+    def attach_pose(self, track_id: str, keypoints: np.ndarray) -> None:
+        self.track(track_id).add_skeleton(keypoints)

@@ -2,7 +2,7 @@
 
 Lifecycle (DeepSORT's): a track is born *tentative*, becomes *confirmed* after `n_init` consecutive
 hits, and is *deleted* when a tentative track misses once or a confirmed one misses more than
-`max_age` frames. Each track keeps its recent skeletons, crops and appearance features.
+`max_age` frames. Each track keeps its recent skeletons, boxes and appearance features.
 """
 from __future__ import annotations
 
@@ -23,7 +23,6 @@ class TrackParams:
     n_init: int = 3  # consecutive hits to confirm
     max_age: int = 30  # frames a confirmed track may go unseen
     history: int = 64  # skeletons / boxes kept per track (posture windows read these)
-    crops: int = 4  # crops kept per track
     features: int = 100  # appearance gallery size (DeepSORT's nn_budget)
 
 
@@ -42,14 +41,12 @@ class Track:
     features: deque = field(default_factory=deque)
     skeletons: deque = field(default_factory=deque)  # (frame_index, (17, 3) keypoints)
     boxes: deque = field(default_factory=deque)  # (frame_index, xyxy)
-    crops: deque = field(default_factory=deque)  # (frame_index, BGR crop)
 
     def __post_init__(self) -> None:
         p = self.params
         self.features = deque(self.features, maxlen=p.features)
         self.skeletons = deque(self.skeletons, maxlen=p.history)
         self.boxes = deque(self.boxes, maxlen=p.history)
-        self.crops = deque(self.crops, maxlen=p.crops)
         if p.n_init <= 1:
             self.state = "confirmed"
 
@@ -90,10 +87,8 @@ class Track:
         if self.state == "tentative" or self.time_since_update > self.params.max_age:
             self.state = "deleted"
 
-    def add_skeleton(self, keypoints: np.ndarray, crop: np.ndarray | None = None) -> None:
+    def add_skeleton(self, keypoints: np.ndarray) -> None:
         self.skeletons.append((self.frame_index, np.asarray(keypoints, np.float32)))
-        if crop is not None:
-            self.crops.append((self.frame_index, crop))
 
     def snapshot(self, prefix: str = "") -> TrackSnapshot:
         kp = self.skeletons[-1][1] if self.skeletons and self.skeletons[-1][0] == self.frame_index \

@@ -62,7 +62,6 @@ class PerceptionConfig:
     tracker_params: dict[str, Any] = field(default_factory=lambda: dict(TRACKER_DEFAULTS))
     detector: DetectorConfig = LIVE_DETECTOR
     pose: str | None = "lightning"  # "lightning", "thunder" or None (no skeletons)
-    keep_crops: bool = True
     threads: int = 2
     id_prefix: str = ""
 
@@ -222,8 +221,8 @@ class Perception:
         for ii, k in parts:
             kps[ii] = k
         out = []
-        for s, k, crop in zip(snaps, kps, crops):
-            self.tracker.attach_pose(s.track_id, k, crop if self.config.keep_crops else None)
+        for s, k in zip(snaps, kps):
+            self.tracker.attach_pose(s.track_id, k)
             out.append(dataclasses.replace(s, keypoints=k))
         return out + [dataclasses.replace(s, keypoints=None) for s in lost]
 

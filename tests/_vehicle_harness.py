@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import threading
-import time
 
 from drivers.mavsdk_vehicle import MavsdkVehicle
 from drivers.sim.vehicle import SimVehicle
+
+from conftest import wait_until  # noqa: F401  (the harness's users import it from here)
 
 
 class LoopThread:
@@ -26,18 +27,6 @@ class LoopThread:
     def close(self) -> None:
         self.loop.call_soon_threadsafe(self.loop.stop)
         self.thread.join(timeout=5)
-
-
-def wait_until(pred, what: str, timeout_s: float = 15.0, period_s: float = 0.05, show=None):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}"
-                                 + (f"; last seen: {show()}" if show else ""))
-        time.sleep(period_s)
 
 
 # A brisk vehicle, so that flights in tests take seconds (the physics are the same, only faster).

@@ -17,16 +17,7 @@ from drivers.sim.watch import SimWatch
 from drivers.zenoh_session import free_tcp_endpoint, open_session
 from drivers.zenoh_watch import WatchLink
 from fusion.types import ImuBatch
-
-
-def _wait(pred, what, timeout_s=20.0, tick=None):
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        if tick:
-            tick()
-        time.sleep(0.05)
+from conftest import wait_until
 
 
 def _open_router(ep: str):
@@ -51,14 +42,14 @@ def test_zenoh_router_restart_watch_offline_then_data_flows_again():
     acc = np.tile(np.array([0.0, 0.0, 9.81], np.float32), (5, 1))
     send = lambda: w.send(acc, np.zeros_like(acc))  # noqa: E731
     try:
-        _wait(lambda: bool(got), "data before the restart", tick=send)
+        wait_until(lambda: bool(got), "data before the restart", tick=send)
         router.close()
-        _wait(lambda: not link.statuses["w01"].online, "the watch shown offline while the router is down",
+        wait_until(lambda: not link.statuses["w01"].online, "the watch shown offline while the router is down",
               tick=link.poll)
         router = _open_router(ep)
         n = len(got)
-        _wait(lambda: len(got) > n + 5, "data flowing again after the router came back", timeout_s=60, tick=send)
-        _wait(lambda: link.statuses["w01"].online, "the watch online again", tick=link.poll)
+        wait_until(lambda: len(got) > n + 5, "data flowing again after the router came back", timeout_s=60, tick=send)
+        wait_until(lambda: link.statuses["w01"].online, "the watch online again", tick=link.poll)
     finally:
         w.close()
         link.close()
@@ -70,7 +61,7 @@ def test_zenoh_router_restart_watch_offline_then_data_flows_again():
 @pytest.mark.slow
 def test_drone_link_drop_of_10_s_is_reported_and_recovers():
     from drivers.vehicle import NotConnected
-    from tests._vehicle_harness import Pair, wait_until
+    from tests._vehicle_harness import Pair
 
     p = Pair()
     try:

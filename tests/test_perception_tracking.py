@@ -161,16 +161,15 @@ def test_deepsort_uses_appearance_to_recover_a_person_after_occlusion():
     assert "1" not in ids
 
 
-def test_tracks_keep_skeleton_history_and_crops_for_posture():
+def test_tracks_keep_skeleton_history_for_posture():
     tr = make_tracker("sort", n_init=1)
     for k in range(5):
         snaps = tr.update([det(100 + k, 100)])
         kp = np.full((17, 3), float(k), np.float32)
-        tr.attach_pose(snaps[0].track_id, kp, crop=np.zeros((8, 8, 3), np.uint8))
+        tr.attach_pose(snaps[0].track_id, kp)
     t = tr.track("1")
     assert [f for f, _ in t.skeletons] == [1, 2, 3, 4, 5]
     assert t.skeletons[-1][1][0, 0] == 4.0
-    assert len(t.crops) == 4  # bounded
     assert tr.snapshots()[0].keypoints is not None
     with pytest.raises(KeyError):
         tr.track("99")

@@ -13,19 +13,10 @@ from drivers import video_protocol as vp
 from drivers.sim.video_feed import pattern_source, read_pattern_index
 from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
 from drivers.zenoh_video import H264Decoder, H264Encoder, ZenohVideoSource
+from conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
-def wait_for(pred, timeout_s=10.0, step_s=0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step_s)
-    return pred()
 
 
 @pytest.fixture
@@ -98,9 +89,9 @@ def test_a_killed_publisher_is_reported_and_the_stream_resumes_after_restart(sta
         old_stream = station.stream_id
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=5)
-        assert wait_for(lambda: not station.online, timeout_s=3.0)
+        assert wait_until(lambda: not station.online, timeout_s=3.0)
         assert station.stats.lost == 1 and not station.stats.connected
-        assert wait_for(lambda: station.stalled, timeout_s=3.0)
+        assert wait_until(lambda: station.stalled, timeout_s=3.0)
         p = spawn_feed(station.endpoint, "--codec", "h264")
         again = read_frames(station, 5)
         assert len(again) == 5 and station.online
@@ -123,7 +114,7 @@ def test_corrupt_and_truncated_frames_are_dropped_and_counted(station):
                b"AVFR\x05" + good[5:], os.urandom(5000)]
         for payload in bad:
             vandal.put(key, payload)
-        assert wait_for(lambda: station.link_stats["corrupt"] == len(bad), timeout_s=5)
+        assert wait_until(lambda: station.link_stats["corrupt"] == len(bad), timeout_s=5)
         more = read_frames(station, 5)  # and the real stream goes on
         assert len(more) == 5 and all(read_pattern_index(f.image) == f.seq for f in more)
     finally:
@@ -144,9 +135,9 @@ def test_frames_that_pass_the_checksum_but_do_not_decode_are_skipped(station):
             data = jpeg.tobytes() if seq % 3 else b"\xff\xd8 not a jpeg at all"
             pub.put(key, vp.encode_frame(vp.EncodedFrame("jpeg", True, True, 77, seq, time.time(), 64, 48, data)))
             # one at a time: none superseded before it is decoded
-            assert wait_for(lambda: station.link_stats["decoded"] + station.link_stats["corrupt"] == seq + 1,
+            assert wait_until(lambda: station.link_stats["decoded"] + station.link_stats["corrupt"] == seq + 1,
                             timeout_s=5)
-        assert wait_for(lambda: station.link_stats.get("decoded", 0) == 4, timeout_s=5)
+        assert wait_until(lambda: station.link_stats.get("decoded", 0) == 4, timeout_s=5)
         assert station.link_stats["errors"] == {"undecodable": 2}
     finally:
         pub.close()

@@ -17,18 +17,9 @@ from drivers.sim.watch import SimWatch, wrist_model
 from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
 from drivers.zenoh_watch import WatchLink
 from fusion.types import ImuBatch, WatchProfile, WatchStatus
+from conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def wait_for(pred, timeout_s=10.0, step_s=0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step_s)
-    return pred()
 
 
 class Station:
@@ -92,8 +83,8 @@ def test_imu_batches_arrive_decoded_in_order_with_profile(station):
     p = spawn_watch(station.endpoint, "w01", "--consent", "--name", "Ana", "--age", "34", "--role", "medic",
                     "--motion", "still", "--battery", "71")
     try:
-        assert wait_for(lambda: len(station.batches("w01")) >= 15)
-        assert wait_for(lambda: "w01" in station.link.profiles)
+        assert wait_until(lambda: len(station.batches("w01")) >= 15)
+        assert wait_until(lambda: "w01" in station.link.profiles)
     finally:
         stop(p)
     batches = station.batches("w01")
@@ -113,7 +104,7 @@ def test_consent_is_respected_even_when_the_watch_leaks(station):
     p1 = spawn_watch(station.endpoint, "w02", "--name", "Bo", "--age", "51")  # no consent
     p2 = spawn_watch(station.endpoint, "w03", "--name", "Cy", "--age", "22", "--leak-profile")
     try:
-        assert wait_for(lambda: {"w02", "w03"} <= set(station.link.profiles))
+        assert wait_until(lambda: {"w02", "w03"} <= set(station.link.profiles))
     finally:
         stop(p1)
         stop(p2)
@@ -128,7 +119,7 @@ def test_profiles_are_not_fetched_when_the_station_does_not_ask():
     watch_session = open_session(make_config(connect=[s.endpoint]))
     try:
         w = SimWatch(watch_session, "w04", profile=WatchProfile("w04", True, "Di", 40)).start()
-        assert wait_for(lambda: s.statuses("w04"))
+        assert wait_until(lambda: s.statuses("w04"))
         time.sleep(0.5)
         assert w.queries == 0 and "w04" not in s.link.profiles
         w.close()
@@ -141,15 +132,15 @@ def test_a_watch_killed_with_sigkill_goes_offline_and_comes_back(station):
     # how fast is a figure for `gcs bench`, not a test: here only that it happens
     p = spawn_watch(station.endpoint, "w05", "--consent", "--name", "Ed")
     try:
-        assert wait_for(lambda: len(station.batches("w05")) >= 5)
+        assert wait_until(lambda: len(station.batches("w05")) >= 5)
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=5)
-        assert wait_for(lambda: any(not s.online for s in station.statuses("w05")), timeout_s=30.0)
+        assert wait_until(lambda: any(not s.online for s in station.statuses("w05")), timeout_s=30.0)
         assert not station.link.statuses["w05"].online
         before = len(station.batches("w05"))
         p = spawn_watch(station.endpoint, "w05", "--consent", "--name", "Ed")  # seq starts from 0 again
-        assert wait_for(lambda: station.statuses("w05")[-1].online)
-        assert wait_for(lambda: len(station.batches("w05")) >= before + 5)
+        assert wait_until(lambda: station.statuses("w05")[-1].online)
+        assert wait_until(lambda: len(station.batches("w05")) >= before + 5)
         assert station.batches("w05")[-1].seq < 50
         assert station.link.counts["duplicate"] == 0
     finally:
@@ -168,8 +159,8 @@ def test_a_station_that_joins_late_sees_watches_already_online():
         link.add_listener(events.put)
         link.start()
         try:
-            assert wait_for(lambda: link.statuses.get("w06") and link.statuses["w06"].online)
-            assert wait_for(lambda: link.profiles.get("w06") == WatchProfile("w06", True, "Fa"))
+            assert wait_until(lambda: link.statuses.get("w06") and link.statuses["w06"].online)
+            assert wait_until(lambda: link.profiles.get("w06") == WatchProfile("w06", True, "Fa"))
         finally:
             link.close()
             station_session.close()
@@ -183,7 +174,7 @@ def test_bad_duplicate_and_reordered_batches_are_counted_never_fatal(station, ca
     try:
         w = SimWatch(sess, "w08").start()
         src = wrist_model("walk", seed=3)
-        assert wait_for(lambda: station.statuses("w08"))
+        assert wait_until(lambda: station.statuses("w08"))
         payloads = {}
         for seq in range(8):
             acc, gyro, mag = src(seq * 0.1, 5, 50.0)
@@ -195,12 +186,12 @@ def test_bad_duplicate_and_reordered_batches_are_counted_never_fatal(station, ca
         garbage = [b"", b"\x00" * 10, good[:50], b"AWIM\x09" + good[5:], good[:-1] + bytes([good[-1] ^ 1]),
                    b"\x17" * 2000, wrong_id]
         w.send_raw(payloads[0])  # once this arrives, the station's subscription has reached the watch
-        assert wait_for(lambda: station.link.counts["delivered"] == 1)
+        assert wait_until(lambda: station.link.counts["delivered"] == 1)
         for i, seq in enumerate(order[1:]):
             w.send_raw(payloads[seq])
             if i < len(garbage):
                 w.send_raw(garbage[i])
-        assert wait_for(lambda: station.link.counts["received"] == len(order) + len(garbage), timeout_s=5)
+        assert wait_until(lambda: station.link.counts["received"] == len(order) + len(garbage), timeout_s=5)
         station.link.poll(time.monotonic() + 1.0)  # 5 never comes: release 6 and 7
         w.close()
     finally:
@@ -241,9 +232,9 @@ def test_consent_withdrawn_on_the_watch_reaches_the_station(station):
     sess = open_session(make_config(connect=[station.endpoint]))
     try:
         w = SimWatch(sess, "w10", profile=WatchProfile("w10", True, "Gus", 29)).start()
-        assert wait_for(lambda: station.link.profiles.get("w10", WatchProfile("w10", False)).name == "Gus")
+        assert wait_until(lambda: station.link.profiles.get("w10", WatchProfile("w10", False)).name == "Gus")
         w.set_consent(False)
-        assert wait_for(lambda: station.link.profiles["w10"] == WatchProfile("w10", False))
+        assert wait_until(lambda: station.link.profiles["w10"] == WatchProfile("w10", False))
         w.close()
     finally:
         sess.close()
@@ -252,9 +243,9 @@ def test_consent_withdrawn_on_the_watch_reaches_the_station(station):
 def test_a_scenario_s_watches_stream_the_simulated_wrists_with_their_profiles(station):
     p = spawn_watch(station.endpoint, "w01", "--scenario", "demo", "--id", "w02", "--id", "w03")
     try:
-        assert wait_for(lambda: len(station.batches("w01")) >= 10 and len(station.batches("w02")) >= 5
+        assert wait_until(lambda: len(station.batches("w01")) >= 10 and len(station.batches("w02")) >= 5
                         and len(station.batches("w03")) >= 5)
-        assert wait_for(lambda: {"w01", "w02", "w03"} <= set(station.link.profiles))
+        assert wait_until(lambda: {"w01", "w02", "w03"} <= set(station.link.profiles))
     finally:
         stop(p)
     profiles = station.link.profiles
@@ -269,12 +260,12 @@ def test_a_scenario_s_watches_stream_the_simulated_wrists_with_their_profiles(st
 def test_a_hung_watch_goes_offline_after_its_lease_and_back_when_it_resumes(station):
     p = spawn_watch(station.endpoint, "w11", "--lease", "2")
     try:
-        assert wait_for(lambda: len(station.batches("w11")) >= 3)
+        assert wait_until(lambda: len(station.batches("w11")) >= 3)
         p.send_signal(signal.SIGSTOP)  # alive but silent: no socket closes, only the lease can tell
-        assert wait_for(lambda: any(not s.online for s in station.statuses("w11")), timeout_s=10)
+        assert wait_until(lambda: any(not s.online for s in station.statuses("w11")), timeout_s=10)
         before = len(station.batches("w11"))
         p.send_signal(signal.SIGCONT)
-        assert wait_for(lambda: station.statuses("w11")[-1].online and len(station.batches("w11")) > before + 2)
+        assert wait_until(lambda: station.statuses("w11")[-1].online and len(station.batches("w11")) > before + 2)
     finally:
         p.send_signal(signal.SIGCONT)
         stop(p)
@@ -289,7 +280,7 @@ def test_wildcard_mode_hears_a_watch_without_a_token_and_times_it_out():
         for seq in range(3):
             acc, gyro, mag = src(seq * 0.1, 5, 50.0)
             sess.put(wp.IMU_KEY.format(watch_id="w12"), wp.encode_imu(ImuBatch("w12", seq, seq * 0.1, 50.0, acc, gyro)))
-        assert wait_for(lambda: len(s.batches("w12")) == 3)
+        assert wait_until(lambda: len(s.batches("w12")) == 3)
         assert s.link.statuses["w12"].online
         s.link.poll(time.monotonic() + 2.0)  # silent for longer than silence_s, and no token to ask
         assert not s.link.statuses["w12"].online and not s.statuses("w12")[-1].online
@@ -317,7 +308,7 @@ def test_a_full_inbox_drops_and_counts_batches_it_cannot_hold_never_silently():
     sess = open_session(make_config(connect=[s.endpoint]))
     try:
         w = SimWatch(sess, "w13").start()
-        assert wait_for(lambda: "w13" in s.link.statuses)
+        assert wait_until(lambda: "w13" in s.link.statuses)
         src = wrist_model("still")
         warm = wp.encode_imu(ImuBatch("w13", 999, 99.9, 50.0, *src(0.0, 5, 50.0)))
 
@@ -326,7 +317,7 @@ def test_a_full_inbox_drops_and_counts_batches_it_cannot_hold_never_silently():
             time.sleep(0.1)
             s.link.drain()
             return s.link.counts["received"]
-        assert wait_for(heard)
+        assert wait_until(heard)
         sent = 0
         for seq in range(20):
             acc, gyro, mag = src(seq * 0.1, 5, 50.0)
@@ -349,9 +340,9 @@ def test_merged_delivery_keeps_every_sample_in_order_and_counts_wire_batches():
     sess = open_session(make_config(connect=[s.endpoint]))
     try:
         w = SimWatch(sess, "w14").start()
-        assert wait_for(lambda: "w14" in s.link.statuses)
+        assert wait_until(lambda: "w14" in s.link.statuses)
         warm = wp.encode_imu(ImuBatch("w14", 499, 199.9, 50.0, *wrist_model("still")(0.0, 5, 50.0)))
-        assert wait_for(lambda: w.send_raw(warm) or s.link.counts["delivered"], step_s=0.2)
+        assert wait_until(lambda: w.send_raw(warm) or s.link.counts["delivered"], step_s=0.2)
         before = s.link.counts["delivered"]
         src = wrist_model("walk", seed=5)
         acc_all = []
@@ -359,7 +350,7 @@ def test_merged_delivery_keeps_every_sample_in_order_and_counts_wire_batches():
             acc, gyro, mag = src(seq * 0.1, 5, 50.0)
             acc_all.append(acc)
             w.send_raw(wp.encode_imu(ImuBatch("w14", 500 + seq, 200 + seq * 0.1, 50.0, acc, gyro, mag)))
-        assert wait_for(lambda: s.link.counts["delivered"] - before >= 10)
+        assert wait_until(lambda: s.link.counts["delivered"] - before >= 10)
         w.close()
     finally:
         sess.close()

@@ -41,7 +41,6 @@ MISSION_ACTIONS: tuple[Action, ...] = (
     Action("mission_start", "Start mission", "Start (or resume) the uploaded mission?", "green"),
     Action("mission_pause", "Pause mission", None, "yellow"),
 )
-CONFIRM_ACTIONS = frozenset(a.intent for a in FLIGHT_ACTIONS + MISSION_ACTIONS if a.confirm)
 
 
 class Controls:
