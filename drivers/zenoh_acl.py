@@ -14,11 +14,11 @@ The trust model (the one Zenoh itself offers, nothing home-made):
 
 `new_ca` / `issue` make certificates with the `openssl` command line (what an exercise's enrolment
 desk would run; the tests use them on loopback). `tls_settings` is the `[zenoh] tls` table for one
-identity; `acl_config` the `access_control` block; `secure_config` a ready `zenoh.Config`.
+identity; `acl_config` the `access_control` block. drivers.zenoh_session.secure_config builds a
+ready `zenoh.Config` from them (this module does not know zenoh_session).
 """
 from __future__ import annotations
 
-import json
 import re
 import shutil
 import subprocess
@@ -136,24 +136,3 @@ def acl_config(*, watches: Iterable[str], stations: Iterable[str]) -> dict[str, 
         policies.append({"rules": [f"{w}-sends", f"{w}-receives"], "subjects": [f"watch-{w}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
-
-
-def secure_config(me: Identity, *, mode: str = "client", listen: Iterable[str] = (),
-                  connect: Iterable[str] = (), acl: dict[str, Any] | None = None,
-                  lease_s: float | None = None) -> Any:
-    """A `zenoh.Config` for `me` over mutual TLS (tls/ endpoints only), with `acl` enforced if given."""
-    from drivers.zenoh_session import ZenohConfigError, make_config
-
-    listen, connect = list(listen), list(connect)
-    plain = [ep for ep in listen + connect if not str(ep).startswith("tls/")]
-    if plain:
-        raise ZenohConfigError(f"a secured session takes tls/ endpoints only, got {plain}")
-    tls = tls_settings(me)
-    if not listen:  # a client's TLS table must not name a listen certificate it will not use
-        tls = {k: v for k, v in tls.items() if not k.startswith("listen_")}
-    cfg = make_config(mode=mode, listen=listen, connect=connect, tls=tls, lease_s=lease_s)
-    if not listen:
-        cfg.insert_json5("listen/endpoints", "[]")
-    if acl is not None:
-        cfg.insert_json5("access_control", json.dumps(acl))
-    return cfg

@@ -7,6 +7,8 @@ matter of endpoints (`tls/host:port`) plus the certificate paths in `tls`.
 
 `settings` is the station's `[zenoh]` table: `mode` (peer, client, router), `listen` and `connect`
 (lists of endpoints such as `tcp/127.0.0.1:7447`), `tls` (a table, keys below).
+`secure_config` is the mutual-TLS, access-controlled configuration (certificates and ACL blocks from
+drivers/zenoh_acl.py).
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ import json
 import socket
 from collections.abc import Iterable, Mapping
 from typing import Any
+
+from drivers.zenoh_acl import Identity, acl_config, tls_settings
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
@@ -114,8 +118,6 @@ def config_from_settings(settings: Mapping[str, Any], *, listen: Iterable[str] |
     cfg = _config_from_settings(settings, listen=listen, connect=connect)
     acl = settings.get("acl") or {}
     if acl:
-        from drivers.zenoh_acl import acl_config
-
         unknown = set(acl) - {"watches", "stations"}
         if unknown:
             raise ZenohConfigError(f"zenoh acl setting(s) {sorted(unknown)} unknown (known: watches, stations)")
@@ -157,3 +159,22 @@ def endpoint_from_cli(value: str | None) -> list[str]:
     if not value:
         return []
     return _check_endpoints("--zenoh", [v.strip() for v in value.split(",") if v.strip()])
+
+
+def secure_config(me: Identity, *, mode: str = "client", listen: Iterable[str] = (),
+                  connect: Iterable[str] = (), acl: dict[str, Any] | None = None,
+                  lease_s: float | None = None) -> Any:
+    """A `zenoh.Config` for `me` over mutual TLS (tls/ endpoints only), with `acl` enforced if given."""
+    listen, connect = list(listen), list(connect)
+    plain = [ep for ep in listen + connect if not str(ep).startswith("tls/")]
+    if plain:
+        raise ZenohConfigError(f"a secured session takes tls/ endpoints only, got {plain}")
+    tls = tls_settings(me)
+    if not listen:  # a client's TLS table must not name a listen certificate it will not use
+        tls = {k: v for k, v in tls.items() if not k.startswith("listen_")}
+    cfg = make_config(mode=mode, listen=listen, connect=connect, tls=tls, lease_s=lease_s)
+    if not listen:
+        cfg.insert_json5("listen/endpoints", "[]")
+    if acl is not None:
+        cfg.insert_json5("access_control", json.dumps(acl))
+    return cfg

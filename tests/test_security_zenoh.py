@@ -12,17 +12,10 @@ import pytest
 from drivers.sim.watch import SimWatch
 from drivers.watch_protocol import encode_imu
 from fusion.types import ImuBatch, WatchProfile
-from drivers.zenoh_acl import PkiError, acl_config, issue, new_ca, secure_config
-from drivers.zenoh_session import ZenohConfigError, open_session
+from drivers.zenoh_acl import PkiError, acl_config, issue, new_ca
+from drivers.zenoh_session import ZenohConfigError, open_session, secure_config
 from drivers.zenoh_watch import WatchLink
-
-
-def _wait(pred, what, timeout_s=10.0):
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+from conftest import wait_until
 
 
 def _free_tls() -> str:
@@ -81,13 +74,13 @@ def test_enrolled_watch_reaches_the_station_with_its_profile(pki, hub, station):
     s = _client(pki, "w01", hub)
     w = SimWatch(s, "w01", profile=WatchProfile("w01", True, "Ada", 34, "medic")).start()
     try:
-        _wait(lambda: "w01" in link.profiles, "the station to read w01's profile over mTLS")
+        wait_until(lambda: "w01" in link.profiles, "the station to read w01's profile over mTLS")
         assert link.profiles["w01"].name == "Ada"
 
         def sent():
             w.send(*_batch())
             return bool(_imu_from(got, "w01"))
-        _wait(sent, "w01's IMU at the station")
+        wait_until(sent, "w01's IMU at the station")
     finally:
         w.close()
         s.close()
@@ -104,13 +97,13 @@ def test_watch_cannot_publish_under_another_id(pki, hub, station):
         def real_arrived():
             real.send(*_batch())
             return bool(_imu_from(got, "w03"))
-        _wait(real_arrived, "the real w03's data (the link works)")
+        wait_until(real_arrived, "the real w03's data (the link works)")
         for k in range(20):
             forged = ImuBatch("w03", 1000 + k, 12345.0 + k, 50.0, *_batch())
             s1.put("aerotag/watch/w03/imu", encode_imu(forged))
             real.send(*_batch())
             time.sleep(0.02)
-        _wait(lambda: len(_imu_from(got, "w03")) >= 15, "the real w03's later batches")
+        wait_until(lambda: len(_imu_from(got, "w03")) >= 15, "the real w03's later batches")
         time.sleep(0.3)
         forged_seen = [e for e in _imu_from(got, "w03") if 12345.0 <= e.t_watch_s < 12400.0]
         assert forged_seen == [], "data published by w01 under w03's key reached the station"
@@ -127,7 +120,7 @@ def test_only_stations_read_profiles_and_watches_hear_nothing_else(pki, hub, sta
     heard: list = []
     sub = s3.declare_subscriber("aerotag/**", lambda sample: heard.append(str(sample.key_expr)))
     try:
-        _wait(lambda: w1.queries >= 1, "the station's profile query (stations may)")
+        wait_until(lambda: w1.queries >= 1, "the station's profile query (stations may)")
         before = w1.queries
         replies = list(s3.get("aerotag/watch/w01/profile", timeout=1.5))
         assert not [r for r in replies if r.ok is not None], "a watch read another watch's profile"
@@ -199,7 +192,7 @@ def test_a_station_in_router_mode_enforces_the_acl_from_its_config(pki):
             w.send(*_batch())
             ws.put("aerotag/watch/w03/imu", encode_imu(ImuBatch("w03", 1, 12345.0, 50.0, *_batch())))
             return bool(_imu_from(got, "w01"))
-        _wait(arrived, "w01's data at the station")
+        wait_until(arrived, "w01's data at the station")
         time.sleep(0.5)
         assert not _imu_from(got, "w03") and "w03" not in link.statuses
     finally:

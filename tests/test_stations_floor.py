@@ -1,4 +1,4 @@
-"""Several stations and a supervisor floor over Zenoh (gcs/stages/station_link.py, gcs watch-floor):
+"""Several stations and a supervisor floor over Zenoh (drivers/station_link.py, gcs watch-floor):
 three stations on one machine over loopback, peer-to-peer and through a Zenoh session in router mode;
 a watch seen by two drones is one person on the floor's map, in the right place although the two
 stations measure from different origins."""
@@ -8,29 +8,22 @@ import asyncio
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
 
+from drivers.station_link import (Floor, StationLinkError, decode_alert, decode_people, en_between, encode_alert,
+                                  encode_people, people_message)
 from drivers.zenoh_session import free_tcp_endpoint, open_session
 from fusion.types import Alert, GeoPoint, Tag, TrackSnapshot
-from gcs.stages.station_link import (Floor, StationLinkError, decode_alert, decode_people, en_between,
-                                     encode_alert, encode_people, people_message, station_link_stage)
+from gcs.stages.station_link import station_link_stage
 from gcs.station import Station
+from conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 HOME_A = GeoPoint(47.3977, 8.5456, 488.0)
 HOME_B = GeoPoint(47.3978, 8.5458, 488.0)  # ~11 m north, ~15 m east of A
 HOME_C = GeoPoint(47.3975, 8.5452, 488.0)
-
-
-def _wait(pred, what, timeout_s=15.0):
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 # ------------------------------------------------------------------ format and merging (no network)
@@ -114,7 +107,7 @@ def _three(sessions):
 
 
 def _check_floor(floor, stations):
-    _wait(lambda: floor.stations() == ["gcs1", "gcs2", "gcs3"], "all three stations on the floor")
+    wait_until(lambda: floor.stations() == ["gcs1", "gcs2", "gcs3"], "all three stations on the floor")
     people = {p.key: p for p in floor.people()}
     assert set(people) == {"watch:w01", "watch:w05", "gcs1/v4", "gcs3/v2"}, set(people)
     assert people["watch:w01"].seen_by == ("gcs1/v3", "gcs2/v1")
@@ -124,9 +117,9 @@ def _check_floor(floor, stations):
     assert people["watch:w01"].en_m[1] == pytest.approx(n, abs=0.2)
     assert people["watch:w01"].spread_m < 0.2
     stations[2].alert(Alert(2.0, "fall", "a person fell", "v2", (1.0, -1.0), id=1))
-    _wait(lambda: [(s, a.kind) for s, a in floor.open_alerts()] == [("gcs3", "fall")], "gcs3's alert on the floor")
+    wait_until(lambda: [(s, a.kind) for s, a in floor.open_alerts()] == [("gcs3", "fall")], "gcs3's alert on the floor")
     stations[2].stop()  # a station goes away: its token goes, and it leaves the map at once
-    _wait(lambda: floor.stations() == ["gcs1", "gcs2"], "gcs3 gone from the floor", 5.0)
+    wait_until(lambda: floor.stations() == ["gcs1", "gcs2"], "gcs3 gone from the floor", 5.0)
     assert "gcs3/v2" not in {p.key for p in floor.people()}
 
 
@@ -216,7 +209,7 @@ def test_floor_view_state_renders_every_drones_people_in_the_supervisor_view():
     view = WebView(role="supervisor", port=0, title="AeroTag watch floor").start()
     c = RawViserClient(view.port)
     try:
-        _wait(lambda: view.pages, "the floor page to open")
+        wait_until(lambda: view.pages, "the floor page to open")
         for _ in range(8):  # the page updates its panels a few times a second
             view.render(vs)
             c.pump(0.3)

@@ -12,8 +12,9 @@ from drivers.sim.watch import SimWatch
 from drivers.zenoh_session import free_tcp_endpoint, open_session
 from fusion.types import WatchProfile
 from gcs.commands.watch_floor import describe, view_state
-from gcs.stages.station_link import Floor
-from tests.test_stations_floor import HOME_A, RunningStation, _wait
+from drivers.station_link import Floor
+from conftest import wait_until
+from tests.test_stations_floor import HOME_A, RunningStation
 
 ALICE = "Alice Quennell-Zybrowski"
 BOB = "Bob Tamberlane"
@@ -60,9 +61,9 @@ def test_floor_shows_the_consented_name_and_follows_a_change_of_consent(net, cap
     floor = Floor(floor_s, profile_timeout_s=1.0).start()
     made["floors"].append(floor)
 
-    _wait(lambda: _people(floor).get("watch:w01") is not None and _people(floor)["watch:w01"].name == ALICE,
+    wait_until(lambda: _people(floor).get("watch:w01") is not None and _people(floor)["watch:w01"].name == ALICE,
           "Alice's name on the floor")
-    _wait(lambda: floor.profile("w05") is not None, "Bob's watch to answer")
+    wait_until(lambda: floor.profile("w05") is not None, "Bob's watch to answer")
     people = _people(floor)
     assert people["watch:w01"].age == 34
     assert people["watch:w05"].name is None and people["watch:w05"].age is None
@@ -74,10 +75,10 @@ def test_floor_shows_the_consented_name_and_follows_a_change_of_consent(net, cap
     assert ALICE not in describe(floor)  # the headless lines (stdout, often a log file) carry ids only
 
     alice.set_consent(False)  # she changes her mind: the watch puts its new profile, the name goes at once
-    _wait(lambda: _people(floor)["watch:w01"].name is None, "Alice's name gone after she withdrew consent", 5.0)
+    wait_until(lambda: _people(floor)["watch:w01"].name is None, "Alice's name gone after she withdrew consent", 5.0)
     assert _rows(floor)["watch:w01"].label == "w01" and _people(floor)["watch:w01"].age is None
     alice.set_consent(True)
-    _wait(lambda: _people(floor)["watch:w01"].name == ALICE, "Alice's name back with consent", 5.0)
+    wait_until(lambda: _people(floor)["watch:w01"].name == ALICE, "Alice's name back with consent", 5.0)
 
     logged = "\n".join(r.getMessage() for r in caplog.records)
     assert ALICE not in logged and BOB not in logged
@@ -90,7 +91,7 @@ def test_floor_without_profiles_never_asks(net):
     made["stations"].append(RunningStation("gcs1", station_s, HOME_A, [("v3", "w01", 0.9, (10.0, 5.0))]))
     floor = Floor(floor_s, fetch_profiles=False).start()
     made["floors"].append(floor)
-    _wait(lambda: "watch:w01" in _people(floor), "w01 on the floor")
+    wait_until(lambda: "watch:w01" in _people(floor), "w01 on the floor")
     time.sleep(1.0)
     assert alice.queries == 0 and _people(floor)["watch:w01"].name is None
     assert _rows(floor)["watch:w01"].label == "w01"
@@ -105,7 +106,7 @@ def test_a_garbled_profile_is_counted_and_names_nobody(net):
                                                                            ("v5", "bad/*id", 0.9, (2.0, 1.0))]))
         floor = Floor(floor_s, profile_timeout_s=1.0).start()
         made["floors"].append(floor)
-        _wait(lambda: floor.errors >= 1, "the garbled profile to be counted")
+        wait_until(lambda: floor.errors >= 1, "the garbled profile to be counted")
         people = _people(floor)
         assert people["watch:w02"].name is None and floor.profile("w02") is None
         assert people["watch:bad/*id"].name is None  # never put into a key expression, never asked
@@ -118,7 +119,8 @@ def test_over_tls_only_a_floor_enrolled_as_a_station_reads_names(tmp_path):
     consented name; a floor whose CA-signed certificate is not enrolled gets nothing through at all."""
     import socket
 
-    from drivers.zenoh_acl import acl_config, issue, new_ca, secure_config
+    from drivers.zenoh_acl import acl_config, issue, new_ca
+    from drivers.zenoh_session import secure_config
 
     ca = new_ca(tmp_path / "ca")
     ids = {n: issue(ca, n, tmp_path / "certs") for n in ("hub", "gcs1", "floor1", "floor9", "w01")}
@@ -134,7 +136,7 @@ def test_over_tls_only_a_floor_enrolled_as_a_station_reads_names(tmp_path):
     enrolled = Floor(sessions["floor1"], profile_timeout_s=1.0).start()
     stranger = Floor(sessions["floor9"], profile_timeout_s=1.0).start()
     try:
-        _wait(lambda: "watch:w01" in _people(enrolled) and _people(enrolled)["watch:w01"].name == ALICE,
+        wait_until(lambda: "watch:w01" in _people(enrolled) and _people(enrolled)["watch:w01"].name == ALICE,
               "the enrolled floor to show Alice's name")
         time.sleep(1.5)
         assert stranger.stations() == [] and stranger.people() == [] and stranger.profile("w01") is None

@@ -287,7 +287,8 @@ def _station_b(endpoint: str) -> None:
     from drivers import watch_protocol
     from drivers.zenoh_session import make_config, open_session
     from fusion.types import GeoPoint, Tag, TrackSnapshot
-    from gcs.stages.station_link import Floor, station_link_stage
+    from drivers.station_link import Floor
+    from gcs.stages.station_link import station_link_stage
     from gcs.station import Station
 
     session = open_session(make_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], lease_s=LEASE_S))

@@ -1,5 +1,5 @@
 """`gcs watch-floor`: the supervisor station. Subscribes to every station's people and alerts over Zenoh
-(aerotag/station/*/people, …/alerts, …/alive; gcs/stages/station_link.py) and shows them on one map in
+(aerotag/station/*/people, …/alerts, …/alive; drivers/station_link.py) and shows them on one map in
 the read-only web view (ui/, role supervisor), or as a line a second with --headless.
 
 A watch seen by two drones is one person (placed at the confidence-weighted mean of the two
@@ -69,7 +69,7 @@ def view_state(floor, now_s: float):
 
 def run(args: argparse.Namespace) -> int:
     from drivers.zenoh_session import ZenohConfigError, endpoint_from_cli, make_config, open_session
-    from gcs.stages.station_link import Floor
+    from drivers.station_link import Floor
 
     try:
         connect, listen = endpoint_from_cli(args.zenoh), endpoint_from_cli(args.listen)

@@ -53,9 +53,10 @@ def _rss_mb() -> float:
 def soak(minutes: float, watches: int, rate_hz: float, batch_hz: float, people: int, fps: float,
          warmup_s: float = 10.0, progress=print, stall_s: float = 0.0, stall_every_s: float = 10.0,
          consumer_period_s: float = 0.05) -> dict:
+    from drivers.station_link import Floor
     from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
     from fusion.types import GeoPoint, ImuBatch, Tag, TrackSnapshot
-    from gcs.stages.station_link import Floor, station_link_stage
+    from gcs.stages.station_link import station_link_stage
     from gcs.stages.watches import watches_stage
     from gcs.station import Station
 
