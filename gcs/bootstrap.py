@@ -28,7 +28,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
     """Build the station.
 
     vehicle       the VehicleLink; default: the `vehicle.plugin` plugin on `vehicle.connect`
-    sim           the in-process simulated vehicle, if any (resources["sim_vehicle"], for the world)
+    sim           the in-process simulated vehicle, if any (station.ctx.sim_vehicle, for the world)
     status_line   print one status line a second (headless)
     flight_script fly take off - hover - land within `duration_s` (the demo's flight); with
                   `flight_path` (t -> point, e.g. a scenario's drone_at) fly that path meanwhile
@@ -39,7 +39,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
     zenoh         the watch link and the drone's Zenoh video (`zenoh.*` settings; default: when
                   zenoh.connect or zenoh.listen names an endpoint; no Zenoh video when video.source is set)
     perception    "real" (the ONNX detector + tracker + MoveNet, gcs/stages/perception.py), "sim" (the
-                  simulated perception on the in-process world, resources["sim_world"]; `gcs demo
+                  simulated perception on the in-process world, station.ctx.sim_world; `gcs demo
                   --perception sim` only) or "none"; default: "real" whenever there is a video path
                   (Zenoh video or video.source). With perception come the posture and fusion stages:
                   frame -> tracks -> posture -> tags
@@ -51,7 +51,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
 
     station = Station(cfg, clock=clock)
     if sim is not None:
-        station.resources["sim_vehicle"] = sim
+        station.ctx.sim_vehicle = sim
     if record is None:
         record = bool(cfg.get("record", {}).get("dir"))
     if record:
@@ -62,7 +62,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
     if vehicle is None:
         v = cfg["vehicle"]
         vehicle = open_vehicle(v["plugin"], v["connect"],
-                               tlog=tlog_path or station.resources.get("tlog_path"),
+                               tlog=tlog_path or station.ctx.tlog_path,
                                link_loss_s=float(v.get("link_loss_s", 3.0)),
                                command_timeout_s=float(v.get("command_timeout_s", 3.0)),
                                clock=station.clock.now,
@@ -71,7 +71,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
         from drivers.vehicle_pose import geometry_from_config
 
         vehicle.camera_geometry = geometry_from_config(cfg)
-    station.resources["vehicle"] = vehicle
+    station.ctx.vehicle = vehicle
     station.add_stage("vehicle", vehicle_stages.stage)
     if status_line:
         station.add_stage("status", functools.partial(vehicle_stages.status_line_stage, stream=status_stream))
@@ -119,7 +119,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
             station.add_stage("perception", sim_perception_stage)
         station.add_stage("posture", posture_stage)
         station.add_stage("fusion", fusion_stage)
-    station.resources["perception_mode"] = perception
+    station.ctx.perception_mode = perception
     if truth:
         from gcs.stages.sim_truth import truth_stage
 

@@ -33,12 +33,12 @@ import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
 
 from fusion.types import Alert, Intent, StationState  # noqa: F401  (re-exported)
 from gcs.bus import Bus
 from gcs.clock import StationClock
 from gcs.config import DEFAULTS
+from gcs.context import StationContext
 
 log = logging.getLogger("gcs.station")
 
@@ -53,7 +53,7 @@ class Station:
         self.state = StationState()
         self._stages: list[tuple[str, Stage, bool]] = []
         self._stop = asyncio.Event()
-        self.resources: dict[str, Any] = {}  # things stages share: the vehicle link, the recorder, ...
+        self.ctx = StationContext()  # what stages share besides the bus and state (gcs/context.py)
         self.bus.on_drop(self._bus_dropped)  # nothing is dropped silently: the pilot gets an alert
 
     def _bus_dropped(self, topic: str, items: int, units: int) -> None:
@@ -63,6 +63,9 @@ class Station:
 
     def add_stage(self, name: str, stage: Stage, *, restart: bool = True) -> None:
         self._stages.append((name, stage, restart))
+
+    def has_stage(self, name: str) -> bool:
+        return any(n == name for n, *_ in self._stages)
 
     def stop(self) -> None:
         self._stop.set()

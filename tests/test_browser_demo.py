@@ -29,6 +29,7 @@ class Demo:
         self.station = None
         self.loop = None
         self.rc = None
+        self.frames_seen = 0
         self.thread = None
 
     def start(self, monkeypatch, timeout_s: float = 90.0) -> "Demo":
@@ -38,9 +39,8 @@ class Demo:
         real = gcs.bootstrap.bootstrap
 
         async def count_frames(station):  # what the station's video path delivered, frame by frame
-            station.resources["frames_seen"] = 0
             async for _ in station.bus.subscribe("frame", policy="latest"):
-                station.resources["frames_seen"] += 1
+                self.frames_seen += 1
 
         def capture(*a, **k):
             k["extra_stages"] = [*k.get("extra_stages", ()), ("test_frame_counter", count_frames)]
@@ -54,7 +54,7 @@ class Demo:
             name="gcs-demo", daemon=True)
         self.thread.start()
         deadline = time.monotonic() + timeout_s
-        while self.station is None or "web" not in self.station.resources:
+        while self.station is None or self.station.ctx.web is None:
             if time.monotonic() > deadline or not self.thread.is_alive():
                 raise RuntimeError(f"gcs demo did not serve its web view (rc={self.rc})")
             time.sleep(0.1)
@@ -74,10 +74,10 @@ class Demo:
 
     @property
     def sim(self):
-        return self.station.resources["sim_vehicle"]
+        return self.station.ctx.sim_vehicle
 
     def url(self, role: str) -> str:
-        return self.station.resources["web"][role].url
+        return self.station.ctx.web[role].url
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_demo_video_streams_to_the_page_with_a_tagged_name(demo, ctx):
     B.wait_streaming(page, min_fps=1)
 
     def received() -> int:  # frames the station's video path delivered on the bus
-        return int(st.resources.get("frames_seen", 0))
+        return demo.frames_seen
 
     # the web view's own part: frames the station gets keep reaching the page (their rate on this
     # machine is `gcs bench demo`'s and `gcs bench web-latency`'s figure, not a test's)

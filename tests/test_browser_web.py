@@ -25,19 +25,21 @@ pytestmark = [pytest.mark.browser,
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 
 
-def make_station(*overrides):
+def make_station(*overrides, intents: list | None = None):
     cfg = load_config(None, ["web.port=0", "web.supervisor_port=0", *overrides])
     station = Station(cfg)
     station.add_stage("feed", syn.synthetic_feed)
     station.add_stage("alerts", alerts_stage)
-    station.add_stage("intents", syn.intent_log)
+    station.add_stage("intents", syn.intent_log([] if intents is None else intents))
     station.add_stage("web", web_stage)
     return station
 
 
 @pytest.fixture(scope="module")
 def running():
-    st = syn.StationThread(make_station()).start()
+    intents: list = []
+    st = syn.StationThread(make_station(intents=intents)).start()
+    st.intents = intents  # what the web view published, for the tests that click
     yield st
     st.stop()
 
@@ -50,7 +52,7 @@ def ctx():
 
 
 def urls(st):
-    return {k: v.url for k, v in st.station.resources["web"].items()}
+    return {k: v.url for k, v in st.station.ctx.web.items()}
 
 
 def pilot_in_control(running, ctx):
@@ -110,7 +112,7 @@ def test_selecting_a_person_highlights_the_row(running, ctx):
 
 
 def test_take_off_asks_for_confirmation_and_land_acts_at_once(running, ctx):
-    log = running.station.resources["intents"]
+    log = running.intents
     page = pilot_in_control(running, ctx)
     page.get_by_role("tab", name="Controls").click()
     n0 = len(log)
@@ -129,7 +131,7 @@ def test_take_off_asks_for_confirmation_and_land_acts_at_once(running, ctx):
 
 
 def test_point_camera_at_selected_person_sends_their_ground_position(running, ctx):
-    log = running.station.resources["intents"]
+    log = running.intents
     page = B.open_page(ctx, urls(running)["pilot"])
     page.get_by_label("Select person").click()
     page.get_by_role("option", name="v1 — Alice Martin").click()
@@ -200,7 +202,7 @@ def test_three_alert_popups_leave_every_tab_clickable_on_a_1280px_screen(running
 
 
 def test_second_pilot_page_is_read_only_until_it_takes_control(running, ctx):
-    log = running.station.resources["intents"]
+    log = running.intents
     first = pilot_in_control(running, ctx)
     second = B.open_page(ctx, urls(running)["pilot"])
     line = second.locator("[data-aerotag=control]", has_text="read-only")
@@ -256,7 +258,7 @@ def test_supervisor_sees_people_but_has_no_controls(running, ctx):
 
 
 def test_viser_share_button_is_hidden_and_request_refused(running, ctx):
-    view = running.station.resources["web"]["pilot"]
+    view = running.station.ctx.web["pilot"]
     assert view.server.request_share_url() is None
     page = B.open_page(ctx, view.url)
     assert page.get_by_role("button", name="Share", exact=True).count() == 0
@@ -312,10 +314,10 @@ DEMO_MAP = Path(__file__).resolve().parent.parent / "missions" / "maps" / "demo_
 def test_map_hud_and_click_to_act_in_chromium(ctx):
     """The HUD under the video, the Map tab on the demo's orthophoto, and a click on the 3D ground that
     becomes a goto after the dialog; the screenshots are docs/webview-*.png."""
-    st = syn.StationThread(make_station(f'map.sources=["{DEMO_MAP}"]')).start()
+    log: list = []
+    st = syn.StationThread(make_station(f'map.sources=["{DEMO_MAP}"]', intents=log)).start()
     page = sup = None
     try:
-        log = st.station.resources["intents"]
         page = B.open_page(ctx, urls(st)["pilot"])
         B.take_control(page)
         page.locator("[data-aerotag=hud] [data-aerotag=attitude]").wait_for(timeout=60_000)
@@ -328,7 +330,7 @@ def test_map_hud_and_click_to_act_in_chromium(ctx):
         page.wait_for_timeout(1500)
         page.screenshot(path=str(DOCS / "webview-map.png"))
         # the 3D view straight down on the origin, then a click on the ground between the panels
-        view = st.station.resources["web"]["pilot"]
+        view = st.station.ctx.web["pilot"]
         (mine,) = [p for p in view.pages.values() if view.control.holds(p.client.client_id)]
         mine.client.camera.up_direction = (0.0, 1.0, 0.0)
         mine.client.camera.position = (0.0, -0.01, 60.0)

@@ -99,5 +99,5 @@ def test_stage_survives_a_bad_estimate():
         return station
 
     station = asyncio.run(go())
-    assert station.resources["fusion"].errors == 1
+    assert station.ctx.fusion.errors == 1
     assert "v1" in station.state.tags

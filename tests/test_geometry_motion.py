@@ -11,6 +11,7 @@ from fusion.ego_motion import image_motion
 from fusion.ground import apply_homography
 from fusion.sort import SortTracker
 from fusion.types import CameraIntrinsics, CameraPose, Detection, Frame, StationState
+from gcs.context import StationContext
 from gcs.perception import ego_motion_from_poses
 
 K = CameraIntrinsics.from_hfov(640, 360, 70.0)
@@ -96,7 +97,7 @@ def test_a_still_camera_hands_on_no_motion():
 
     rng = np.random.default_rng(0)
     img = (rng.random((360, 640, 3)) * 255).astype(np.uint8)
-    motion = FrameMotion(SimpleNamespace(resources={}))
+    motion = FrameMotion(SimpleNamespace(ctx=StationContext()))
     assert motion.between(Frame(1, 0.0, 0.0, img)) is None
     assert motion.between(Frame(2, 0.1, 0.1, img.copy())) is None and motion.source == "none"
     shifted = np.roll(img, 5, axis=1)
@@ -121,7 +122,7 @@ def test_auto_latency_settles_on_the_true_latency_and_is_used():
                    width_px=640, height_px=360)
     world = World(load_scenario("demo"), seed=4)
     geo, poser = TelemetryGeometry(), FramePoser(0.12, estimate=True)
-    station = SimpleNamespace(resources={"vehicle": SimpleNamespace(camera_geometry=geo), "frame_poser": poser})
+    station = SimpleNamespace(ctx=StationContext(vehicle=SimpleNamespace(camera_geometry=geo), frame_poser=poser))
     motion = FrameMotion(station)
     for arrival, t_cap in _frames(0.25, 12.0, rng):
         drone.feed(geo, arrival)

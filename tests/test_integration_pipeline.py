@@ -184,7 +184,7 @@ def test_bootstrap_wires_the_pipeline_only_where_there_is_video(monkeypatch):
     zen = bootstrap(load_config(None, ['zenoh.connect=["tcp/127.0.0.1:9"]']), vehicle=Link())
     names = _stage_names(zen)
     assert names.index("zenoh_video") < names.index("perception") < names.index("posture") < names.index("fusion")
-    assert zen.resources["perception_mode"] == "real"
+    assert zen.ctx.perception_mode == "real"
     src = bootstrap(load_config(None, ["video.source=/some/file.mp4"]), vehicle=Link(), truth=True)
     assert {"video_source", "perception", "posture", "fusion", "truth"} <= set(_stage_names(src))
     assert "zenoh_video" not in _stage_names(src)

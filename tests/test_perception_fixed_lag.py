@@ -168,7 +168,7 @@ def test_station_stage_publishes_each_frame_late_with_its_own_frame():
         out = station.bus.subscribe("tracks")
         station.add_stage("perception", perception_stage, restart=False)
         runner = asyncio.create_task(station.run())
-        while "perception" not in station.resources:
+        while station.ctx.perception is None:
             await asyncio.sleep(0.05)
         for i, f in enumerate(clip, start=1):
             station.bus.publish("frame", f)

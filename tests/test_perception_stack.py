@@ -196,7 +196,7 @@ def test_station_stage_turns_frames_into_tracks(clip_frames):
         raw = station.bus.subscribe("detections")
         station.add_stage("perception", perception_stage, restart=False)
         runner = asyncio.create_task(station.run())
-        while "perception" not in station.resources:  # models loaded, subscribed
+        while station.ctx.perception is None:  # models loaded, subscribed
             await asyncio.sleep(0.05)
         results = []
         for f in clip_frames[:6]:
@@ -218,7 +218,7 @@ def test_station_stage_turns_frames_into_tracks(clip_frames):
     assert all(len(snaps) >= 2 for _, snaps in results[1:])
     assert station.state.tracks == results[-1][1]
     assert station.state.stats["perception"]["frames"] == 6
-    assert "perception" not in station.resources  # released when the stage ends
+    assert station.ctx.perception is None  # released when the stage ends
 
 
 def test_perception_settings_are_checked():

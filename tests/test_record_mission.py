@@ -260,7 +260,7 @@ def test_full_disk_stops_recording_with_an_alert_while_the_station_goes_on(small
     assert frames_seen[-1][0] > stops[0][0] and frames_seen[-1][1] > last_recorded + 50
     # a station started on the still-full disk flies without recording, and says so
     station2 = Station(cfg)
-    assert record_stage.open_recorder(station2) is None and station2.resources["record_error"]
+    assert record_stage.open_recorder(station2) is None and station2.ctx.record_error
 
 
 # ---------------------------------------------------------------- privacy
@@ -406,6 +406,7 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
     from gcs.station import Station
 
     cfg = load_config(None, [f"record.dir={json.dumps(str(tmp_path))}"])
+    live: list = []  # the station's alerts at the end, as it had them
 
     async def pilot(station):
         bus = station.bus
@@ -417,7 +418,7 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
         live = list(station.state.alerts)
         bus.publish("intent", Intent("ack_alert", {"id": live[0].id}, origin="pilot@127.0.0.1"))
         await asyncio.sleep(1.0)
-        station.resources["live_alerts"] = list(station.state.alerts)
+        live.extend(station.state.alerts)
         station.stop()
 
     async def main():
@@ -430,7 +431,6 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
         return rec, station
 
     rec, station = asyncio.run(main())
-    live = station.resources["live_alerts"]
     assert len(live) == 1 and live[0].acknowledged_s is not None
     with Mission.open(rec.path) as m:
         recorded = m.alerts_until(m.t1_s + 10)
@@ -587,6 +587,7 @@ def test_station_start_applies_retention_and_reports_recording_state(tmp_path):
     con.execute("UPDATE meta SET value = ? WHERE key = 'started_unix'", (str(time.time() - 10 * 86400),))
     con.close()
     cfg = load_config(None, [f"record.dir={json.dumps(str(tmp_path))}", "record.retention_days=7"])
+    seen: dict = {}  # the recording's status as the station showed it
 
     async def main():
         station = Station(cfg)
@@ -595,7 +596,7 @@ def test_station_start_applies_retention_and_reports_recording_state(tmp_path):
 
         async def stop_soon(st):
             await asyncio.sleep(0.8)
-            st.resources["seen"] = dict(st.state.stats.get("recording", {}))
+            seen.update(st.state.stats.get("recording", {}))
             st.stop()
 
         station.add_stage("stop", stop_soon)
@@ -604,7 +605,6 @@ def test_station_start_applies_retention_and_reports_recording_state(tmp_path):
 
     rec, station = asyncio.run(main())
     assert not old.path.exists() and rec.path.exists()
-    seen = station.resources["seen"]
     assert seen["mission"] == rec.path.name and seen["active"] and seen["status"] == "recording"
 
 

@@ -87,7 +87,7 @@ def test_the_station_refuses_an_exposed_view_in_clear(capsys):
                                          f"web.supervisor_token={SUPERVISOR}"]))
     station.add_stage("web", web_stage)
     asyncio.run(station.run(20))  # returns at once: the stage stopped the station
-    assert "web" not in station.resources
+    assert station.ctx.web is None
     assert "in clear" in capsys.readouterr().err
 
 
@@ -204,8 +204,8 @@ def test_control_changes_and_refusals_are_recorded_and_shown_in_review(tmp_path)
 
     def attack() -> None:
         try:
-            assert _wait(lambda: "web" in station.resources, 30)
-            web = station.resources["web"]
+            assert _wait(lambda: station.ctx.web is not None, 30)
+            web = station.ctx.web
             c = RawViserClient(web["pilot"].port)
             _log_in(c, SUPERVISOR)      # refused
             c.pump(0.5)
@@ -220,7 +220,7 @@ def test_control_changes_and_refusals_are_recorded_and_shown_in_review(tmp_path)
     t.start()
     asyncio.run(station.run(60))
     t.join(5)
-    rec = station.resources["recorder"]
+    rec = station.ctx.recorder
     rec.close()
     mission = Mission.open(rec.path, read_only=True)
     # Mission.events() is what the review page's event list and its jump buttons are built from

@@ -207,7 +207,7 @@ def test_signing_from_the_station_config_and_the_sim_command(tmp_path):
             station.stop()
             await run
         asyncio.run(go())
-        link = station.resources["vehicle"]
+        link = station.ctx.vehicle
         return {"connected": station.state.vehicle.connected, "stats": dict(link.signer.stats)}
 
     port = free_udp()

@@ -79,7 +79,7 @@ class RunningStation:
 
     def __init__(self, sid: str, session, home: GeoPoint, people) -> None:
         self.station = Station({"station": {"id": sid}, "stations": {"people_hz": 10}})
-        self.station.resources["zenoh"] = session
+        self.station.ctx.zenoh = session
         st = self.station.state
         from dataclasses import replace
         st.vehicle = replace(st.vehicle, home=home)

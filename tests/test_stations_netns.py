@@ -249,7 +249,7 @@ def _station_a(endpoint: str) -> None:
 
     session = open_session(make_config(listen=[endpoint], lease_s=LEASE_S))
     st = Station({"station": {"id": "gcsA"}, "zenoh": {"fetch_profiles": False}, "stations": {"people_hz": 5}})
-    st.resources["zenoh"] = session
+    st.ctx.zenoh = session
     st.state.vehicle = replace(st.state.vehicle, home=GeoPoint(47.3977, 8.5456, 488.0))
     imu = {"n": 0}
 
@@ -293,7 +293,7 @@ def _station_b(endpoint: str) -> None:
 
     session = open_session(make_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], lease_s=LEASE_S))
     st = Station({"station": {"id": "gcsB"}, "stations": {"people_hz": 5}})
-    st.resources["zenoh"] = session
+    st.ctx.zenoh = session
     st.state.vehicle = replace(st.state.vehicle, home=GeoPoint(47.3978, 8.5458, 488.0))
     st.state.tracks = [TrackSnapshot("v1", (0, 0, 1, 1), 0.9, 5, 5, 0, None, (0.0, 3.0))]
     st.state.tags = {"v1": Tag(0.0, "v1", None, 0.0, "unknown")}

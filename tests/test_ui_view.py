@@ -235,7 +235,7 @@ def test_an_exposed_view_without_token_stops_the_station_with_a_clear_message(ca
     station = Station(load_config(None, ["web.host=0.0.0.0", "web.port=0"]))
     station.add_stage("web", web_stage)
     asyncio.run(station.run(20))  # returns at once: the stage stopped the station
-    assert "web" not in station.resources
+    assert station.ctx.web is None
     assert "set a token" in capsys.readouterr().err
 
 

@@ -51,7 +51,7 @@ class Flight:
 
     @property
     def script(self) -> dict:
-        return self.station.resources.get("flight_script", {})
+        return self.station.ctx.flight_script
 
     def intent(self, name: str, **args) -> None:
         self.lt.call(self.station.bus.publish, "intent", Intent(name, args, origin="web"))
@@ -112,7 +112,7 @@ def test_a_mode_change_the_script_did_not_ask_for_hands_control_to_the_pilot():
         assert "POSCTL" in alert.message and "not set by the script" in alert.message
         gotos = f.commands(DO_REPOSITION)
         point.east_m = -6.0  # the path moves on; a script still flying would fly there (and leave POSCTL)
-        wait_until(lambda: f.station.clock.now() > f.station.resources["pilot_control"]["t_s"] + 3.0, "3 s more")
+        wait_until(lambda: f.station.clock.now() > f.station.ctx.pilot_control["t_s"] + 3.0, "3 s more")
         assert f.commands(DO_REPOSITION) == gotos and f.sim.flight_mode == "POSCTL"
         assert f.sim.true_pose().east_m > 4.0
     finally:
@@ -164,7 +164,7 @@ def test_the_plan_flight_stands_down_for_the_pilot_and_the_station_waits_for_the
         wait_until(lambda: outcome.get("pilot") == "hold from web", "the plan flight standing down")
         assert any(a.kind == "pilot_control" and "plan flight" in a.subject for a in alerts)
         reached = sim.mission_current
-        wait_until(lambda: station.clock.now() > station.resources["pilot_control"]["t_s"] + 4.0, "4 s more")
+        wait_until(lambda: station.clock.now() > station.ctx.pilot_control["t_s"] + 4.0, "4 s more")
         assert sim.flight_mode == "HOLD" and sim.mission_current == reached and not sim.landed
         assert not task.done(), "the station quit under a flying pilot"
         lt.call(station.bus.publish, "intent", Intent("land", {}, origin="web"))
@@ -211,7 +211,7 @@ def test_a_flicker_of_mode_is_not_a_takeover_but_a_held_one_and_a_disarm_are():
         st.state.vehicle = dataclasses.replace(held, armed=False)
         while not script.stopped:
             await asyncio.sleep(0.05)
-        assert st.resources["pilot_control"]["reason"] == "the vehicle disarmed, not by the script"
+        assert st.ctx.pilot_control["reason"] == "the vehicle disarmed, not by the script"
         try:
             script.check()
             raise AssertionError("the script may still command")

@@ -75,8 +75,8 @@ def st():
 
 
 def test_bootstrap_wires_the_link_from_config(st):
-    assert isinstance(st.station.resources["vehicle"], MavsdkVehicle)
-    assert st.station.resources["sim_vehicle"] is st.sim
+    assert isinstance(st.station.ctx.vehicle, MavsdkVehicle)
+    assert st.station.ctx.sim_vehicle is st.sim
     wait_until(lambda: st.station.bus.published["vehicle"] > 5, "vehicle states on the bus")
     assert st.vehicle_items and isinstance(st.vehicle_items[-1], VehicleState)
 
@@ -156,9 +156,8 @@ def test_flight_script_flies_a_scenario_path(st):
     from gcs.stages.vehicle import flight_script_stage
 
     point = SimpleNamespace(east_m=0.0, north_m=-8.0, up_m=4.0, yaw_deg=90.0, gimbal_pitch_deg=-30.0)
-    st.station.resources.pop("flight_script", None)
-    st.station.resources.pop("pilot_in_control", None)
-    st.station.resources.pop("pilot_control", None)  # the earlier tests' intents were the pilot's
+    st.station.ctx.flight_script = None
+    st.station.ctx.pilot_control = None  # the earlier tests' intents were the pilot's
 
     async def start():
         return asyncio.create_task(flight_script_stage(st.station, duration_s=None, path=lambda t: point))
@@ -168,13 +167,13 @@ def test_flight_script_flies_a_scenario_path(st):
         wait_until(lambda: (p := st.sim.true_pose()) and abs(p.north_m + 8.0) < 1.0 and abs(p.up_m - 4.0) < 0.5
                    and abs((p.yaw_deg - 90.0 + 180) % 360 - 180) < 3 and abs(p.gimbal_pitch_deg + 30) < 1,
                    "the drone at the path's point, heading and gimbal pitch", show=st.sim.true_pose)
-        assert st.station.resources["flight_script"]["took_off"]
+        assert st.station.ctx.flight_script["took_off"]
         st.intent("hold")  # the pilot takes over ...
-        wait_until(lambda: st.station.resources.get("pilot_in_control"), "the pilot's intent taken")
+        wait_until(lambda: st.station.ctx.pilot_control, "the pilot's intent taken")
         point.north_m = 8.0  # ... so the path moving on no longer steers the drone
         wait_until(lambda: task.done(), "the path follower standing down")
         assert st.sim.true_pose().north_m < 0
-        assert st.station.resources["flight_script"]["pilot"] == "hold from test"
+        assert st.station.ctx.flight_script["pilot"] == "hold from test"
         assert any(a.kind == "pilot_control" and "script stopped" in a.message for a in st.alerts)
     finally:
         st.lt.call(task.cancel)
@@ -187,8 +186,8 @@ def test_uploaded_mission_is_shown_on_the_map(st):
 
     plan = Path(__file__).resolve().parent.parent / "missions" / "demo_square.plan"
     st.intent("mission_upload", path=str(plan))
-    wait_until(lambda: st.station.resources.get("mission_enu_m"), "the mission in station resources")
-    pts = st.station.resources["mission_enu_m"]
+    wait_until(lambda: st.station.ctx.mission_enu_m, "the mission in the station context")
+    pts = st.station.ctx.mission_enu_m
     # metres from the vehicle's home (set where it last armed); the plan takes off at DEFAULT_HOME
     e0, n0 = geo_to_enu(st.state.home, DEFAULT_HOME.latitude_deg, DEFAULT_HOME.longitude_deg)
     assert pts[0] == pytest.approx((e0, n0, 15.0), abs=0.1)

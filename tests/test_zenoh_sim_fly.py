@@ -45,7 +45,7 @@ def test_gcs_sim_world_reaches_the_flying_station_over_zenoh_only():
             session = None
             for _ in range(600):
                 await asyncio.sleep(0.1)
-                session = session or station.resources.get("zenoh")
+                session = session or station.ctx.zenoh
                 if session is not None and not truth:
                     truth.append(session.declare_subscriber(
                         "aerotag/sim/drone1/truth", lambda s: truth.append(json.loads(s.payload.to_bytes()))))

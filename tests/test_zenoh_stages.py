@@ -81,4 +81,4 @@ def test_station_stages_take_watches_and_video_from_other_processes():
     assert station.state.stats["watches"]["delivered"] >= 10
     sid, _, tags = wp.decode_tags(got_tags.get(timeout=5))
     assert sid == "alpha" and tags[0].watch_id == "w01"
-    assert "zenoh" not in station.resources  # the shared session was closed with the last stage
+    assert station.ctx.zenoh is None  # the shared session was closed with the last stage

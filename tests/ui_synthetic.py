@@ -102,7 +102,7 @@ class StationThread:
 
         self.thread.start()
         deadline = time.monotonic() + timeout_s
-        while wait_for not in self.station.resources:
+        while getattr(self.station.ctx, wait_for) is None:
             if not self.thread.is_alive() or time.monotonic() > deadline:
                 raise RuntimeError(f"station did not provide {wait_for!r} in {timeout_s:.0f} s: {self.error!r}")
             time.sleep(0.05)
@@ -150,8 +150,7 @@ async def synthetic_feed(station, *, fps: float = 15.0, captured=None) -> None:
         st = station.state
         st.frame, st.tracks, st.tags = s.frame, s.tracks, s.tags
         st.watches, st.profiles = s.watches, s.profiles
-        if "keep_vehicle" not in station.resources:
-            st.vehicle = s.vehicle
+        st.vehicle = s.vehicle
         for p in s.stats["postures"].values():
             station.bus.publish("posture", p)
         station.bus.publish("frame", s.frame)
@@ -159,8 +158,9 @@ async def synthetic_feed(station, *, fps: float = 15.0, captured=None) -> None:
         await asyncio.sleep(max(0.0, next_t - loop.time()))
 
 
-async def intent_log(station) -> None:
-    """A stage that keeps every intent the web view publishes in station.resources["intents"]."""
-    log = station.resources.setdefault("intents", [])
-    async for intent in station.bus.subscribe("intent"):
-        log.append(intent)
+def intent_log(log: list):
+    """A stage that keeps every intent the web view publishes in `log`."""
+    async def stage(station) -> None:
+        async for intent in station.bus.subscribe("intent"):
+            log.append(intent)
+    return stage

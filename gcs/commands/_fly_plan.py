@@ -27,7 +27,7 @@ async def fly_plan_stage(station: "Station", *, plan: MissionPlan, outcome: dict
     """Fly the plan through a ScriptedFlight: it never fights the pilot. Once they take control (a flight
     or gimbal intent, or a flight mode the plan flight did not set) it sends nothing more, and the
     station stays up until the vehicle has landed and disarmed."""
-    link = station.resources["vehicle"]
+    link = station.ctx.vehicle
     t0 = time.monotonic()
     deadline = t0 + timeout_s
     script = ScriptedFlight(station, "plan flight", grace_s=2.0)
@@ -44,7 +44,7 @@ async def fly_plan_stage(station: "Station", *, plan: MissionPlan, outcome: dict
                      "the vehicle's GPS fix and home position", deadline)
         await script.command(lambda: link.upload_mission(plan))
         show_mission(station, plan)
-        station.resources["mission_uploaded"] = True
+        station.ctx.mission_uploaded = True
         print(f"gcs fly: uploaded {len(plan.items)} mission items", flush=True)
         script.expect("MISSION")
         await script.command(link.arm)
@@ -90,11 +90,11 @@ async def fly_plan_stage(station: "Station", *, plan: MissionPlan, outcome: dict
 async def save_plan_stage(station: "Station", *, path: str, after_upload: bool) -> None:
     from drivers.qgc_plan import save_plan
 
-    link = station.resources["vehicle"]
+    link = station.ctx.vehicle
     deadline = time.monotonic() + 120.0
     try:
         await _until(station, lambda s: s.connected and s.home is not None, "the vehicle", deadline)
-        while after_upload and not station.resources.get("mission_uploaded"):
+        while after_upload and not station.ctx.mission_uploaded:
             if time.monotonic() > deadline:
                 raise VehicleError("the plan was never uploaded")
             await asyncio.sleep(0.2)

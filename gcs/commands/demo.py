@@ -123,8 +123,7 @@ async def _main(args: argparse.Namespace) -> int:
         station = bootstrap(cfg, sim=sim, status_line=True, flight_script=True, duration_s=args.duration,
                             flight_path=scenario.drone_at, web=not args.headless, zenoh=True,
                             perception=args.perception, truth=True, extra_stages=extra)
-        station.resources["scenario"] = scenario
-        station.resources["sim_world"] = world
+        station.ctx.sim_world = world
         print(f"gcs demo: world '{world.scenario_name}' on Zenoh {endpoint} ({world.width}x{world.height} at "
               f"{world.fps:g} fps), perception {args.perception}", flush=True)
         await station.run()  # until Ctrl-C, or the duration stage stops it
@@ -133,7 +132,7 @@ async def _main(args: argparse.Namespace) -> int:
             world.stop()
         sim.stop()
     print(summary_line(station, world), flush=True)
-    result = station.resources.get("flight_script", {})
+    result = station.ctx.flight_script or {}
     if result.get("pilot"):
         print(f"gcs demo: the pilot took control ({result['pilot']}); the flight script stood down")
         return 0

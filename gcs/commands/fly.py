@@ -100,9 +100,9 @@ async def _main(args: argparse.Namespace) -> int:
         extra.append(("duration", functools.partial(duration_stage, duration_s=args.duration)))
     station = bootstrap(cfg, status_line=True, tlog_path=args.tlog, web=not args.headless, extra_stages=extra,
                         truth=args.sim_truth)
-    tlog = station.resources.get("tlog_path") or args.tlog
+    tlog = station.ctx.tlog_path or args.tlog
     await station.run()  # until Ctrl-C, the plan's end or the duration stage
-    if station.resources.get("perception_mode", "none") != "none":
+    if station.ctx.perception_mode != "none":
         from gcs.commands.demo import summary_line
 
         print(summary_line(station, None).replace("gcs demo:", "gcs fly:", 1), flush=True)

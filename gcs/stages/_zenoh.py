@@ -2,7 +2,7 @@
 
 The session is built from the station's `[zenoh]` settings (drivers.zenoh_session: explicit endpoints,
 no multicast scouting or gossip, loopback unless told otherwise) by whichever stage starts first,
-kept in `station.resources["zenoh"]`, and closed when the last user lets go. A caller that already
+kept in `station.ctx.zenoh`, and closed when the last user lets go. A caller that already
 has a session (a test, `gcs demo` with in-process simulators) puts it there first; it is then never
 closed here.
 """
@@ -14,18 +14,17 @@ from typing import Any
 def acquire_session(station) -> Any:
     from drivers.zenoh_session import config_from_settings, open_session
 
-    users = station.resources.get("zenoh_users", 0)
-    if "zenoh" not in station.resources:
-        station.resources["zenoh"] = open_session(config_from_settings(station.cfg.get("zenoh", {})))
-        station.resources["zenoh_owned"] = True
-    station.resources["zenoh_users"] = users + 1
-    return station.resources["zenoh"]
+    users = station.ctx.zenoh_users
+    if station.ctx.zenoh is None:
+        station.ctx.zenoh = open_session(config_from_settings(station.cfg.get("zenoh", {})))
+        station.ctx.zenoh_owned = True
+    station.ctx.zenoh_users = users + 1
+    return station.ctx.zenoh
 
 
 def release_session(station) -> None:
-    users = station.resources.get("zenoh_users", 1) - 1
-    station.resources["zenoh_users"] = users
-    if users <= 0 and station.resources.pop("zenoh_owned", False):
-        session = station.resources.pop("zenoh", None)
+    users = station.ctx.zenoh_users = max(station.ctx.zenoh_users - 1, 0)
+    if users == 0 and station.ctx.zenoh_owned:
+        session, station.ctx.zenoh, station.ctx.zenoh_owned = station.ctx.zenoh, None, False
         if session is not None:
             session.close()

@@ -11,8 +11,8 @@ Rules (`AlertRules`, evaluated a few times a second on the station's state and t
   watch_offline  a watch that was online goes offline.
   link_lost      the drone link goes down (the vehicle stage may raise it too: deduplicated).
   no_go_zone     a person's ground position enters a polygon of `alerts.no_go_zones` (local ENU metres),
-                 of station.resources["no_go_zones_en_m"], or an exclusion polygon of the geofence of
-                 station.resources["mission_plan"]; re-armed when they leave it.
+                 or an exclusion polygon of the geofence of station.ctx.mission_plan; re-armed when
+                 they leave it.
 
 `AlertBook` numbers every alert (its own and those other stages publish on "alert" with id 0),
 drops duplicates (same kind and subject within `alerts.dedupe_s`), keeps `station.state.alerts`,
@@ -250,8 +250,8 @@ async def alerts_stage(station) -> None:
                     acked = book.acknowledge(aid, by=intent.origin, now_s=now)
                     if acked is not None:
                         bus.publish("alert_ack", acked)
-            extra = list(station.resources.get("no_go_zones_en_m", ()))
-            plan = station.resources.get("mission_plan")
+            extra = []
+            plan = station.ctx.mission_plan
             origin = station.state.vehicle.home
             if plan is not None and origin is not None:
                 if plan is not plan_seen:

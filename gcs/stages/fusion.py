@@ -18,7 +18,7 @@ log = logging.getLogger("gcs.stages.fusion")
 
 async def fusion_stage(station) -> None:
     engine = FusionEngine.from_settings(station.cfg.get("fusion"))
-    station.resources["fusion"] = engine
+    station.ctx.fusion = engine
     postures = station.bus.subscribe("posture")
     try:
         while not station.stopping:

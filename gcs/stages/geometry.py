@@ -79,12 +79,12 @@ class FramePoser:
 
 
 def with_camera_pose(station, frame: Frame) -> Frame:
-    poser = station.resources.get("frame_poser")
+    poser = station.ctx.frame_poser
     if poser is None:
         latency, estimate = video_latency_s(station)
-        poser = station.resources["frame_poser"] = FramePoser(latency, estimate=estimate)
+        poser = station.ctx.frame_poser = FramePoser(latency, estimate=estimate)
         station.state.stats["geometry"] = poser.stats
-    return poser.pose(getattr(station.resources.get("vehicle"), "camera_geometry", None), frame)
+    return poser.pose(getattr(station.ctx.vehicle, "camera_geometry", None), frame)
 
 
 class FrameMotion:
@@ -112,7 +112,7 @@ class FrameMotion:
             self.source = "none"
             return None
         h = ego_motion_from_poses(prev.camera, frame.camera)
-        poser = self.station.resources.get("frame_poser")
+        poser = self.station.ctx.frame_poser
         estimating = poser is not None and poser.estimating and prev.camera is not None and frame.camera is not None
         if h is not None and not estimating:
             self.source = "pose"
@@ -131,7 +131,7 @@ class FrameMotion:
     def _estimate(self, poser: FramePoser, prev: Frame, frame: Frame, seen) -> None:
         from fusion.ego_motion import LatencyEstimator
 
-        geometry = getattr(self.station.resources.get("vehicle"), "camera_geometry", None)
+        geometry = getattr(self.station.ctx.vehicle, "camera_geometry", None)
         if geometry is None:
             return
         hgt, wid = frame.image.shape[:2]

@@ -11,7 +11,7 @@ each track gets its ground position (`TrackSnapshot.ground_en_m`, the box's foot
 `ground.source`: through the camera pose, or ArUco ground markers, or none). With
 `perception.fixed_lag_frames` = N > 0, "tracks" is fusion/fixed_lag.py's output, N frames late
 ("detections" and `station.state.tracks` stay those of the newest frame). The live Perception is
-left in `station.resources["perception"]` (the posture stage reads track histories from its
+left in `station.ctx.perception` (the posture stage reads track histories from its
 tracker) and per-frame stats in `station.state.stats["perception"]`.
 """
 from __future__ import annotations
@@ -34,7 +34,7 @@ async def perception_stage(station) -> None:
             **pc.tracker_params, **fixed_lag_tracker(lagged.params.lag),
             **station.cfg.get("perception", {}).get("tracker_params", {})})
     perception = await asyncio.to_thread(Perception, pc)
-    station.resources["perception"] = perception
+    station.ctx.perception = perception
     stats = station.state.stats.setdefault("perception", {})
     frames = 0
     t_start = time.monotonic()
@@ -67,7 +67,7 @@ async def perception_stage(station) -> None:
     finally:
         sub.close()
         perception.close()
-        station.resources.pop("perception", None)
+        station.ctx.perception = None
 
 
 def fixed_lag_output(cfg: dict, id_prefix: str = ""):

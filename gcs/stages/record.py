@@ -1,8 +1,8 @@
 """The record stage: every bus topic into the mission recorder, stamped with the station clock.
 
 Wiring (gcs/bootstrap.py): call `open_recorder(station, root)` before the stages start (it puts the
-`Recorder` in `station.resources["recorder"]` and the drone link's log path in
-`station.resources["tlog_path"]`), then `station.add_stage("record", stage)`. The stage only queues
+`Recorder` in `station.ctx.recorder` and the drone link's log path in
+`station.ctx.tlog_path`), then `station.add_stage("record", stage)`. The stage only queues
 items (the writer thread does the work), so it never slows the pipeline. When the recorder stops on a
 full disk, an Alert `recording_stopped` goes on the bus and the live station carries on.
 """
@@ -80,7 +80,7 @@ def open_recorder(station: "Station", root: str | Path | None = None) -> "Record
     def stopped(reason: str) -> None:
         alert = Alert(station.clock.now(), "recording_stopped",
                       f"recording stopped ({reason}); the live view goes on, nothing more is recorded")
-        target = loop or station.resources.get("loop")
+        target = loop or station.ctx.loop
         if target is not None and target.is_running():
             target.call_soon_threadsafe(station.bus.publish, "alert", alert)
 
@@ -94,10 +94,10 @@ def open_recorder(station: "Station", root: str | Path | None = None) -> "Record
     except (OSError, sqlite3.Error, RecorderError) as e:  # a full or read-only disk: fly without recording
         reason = "disk full" if getattr(e, "errno", None) in (errno.ENOSPC, errno.EDQUOT) else str(e)
         log.error("recording not started under %s: %s", root, reason)
-        station.resources["record_error"] = reason
+        station.ctx.record_error = reason
         return None
-    station.resources["recorder"] = rec
-    station.resources["tlog_path"] = rec.tlog_path
+    station.ctx.recorder = rec
+    station.ctx.tlog_path = rec.tlog_path
     for r in rec.recovered:
         log.warning("previous mission %s had crashed: recovered up to t=%.1f s", r.path.name, r.last_t_s)
     _apply_retention(station, Path(root), keep=rec.path)
@@ -115,16 +115,16 @@ def _apply_retention(station: "Station", root: Path, keep: Path) -> None:
 
 
 async def stage(station: "Station") -> None:
-    rec: Recorder | None = station.resources.get("recorder")
-    if rec is None and "record_error" not in station.resources:
+    rec: Recorder | None = station.ctx.recorder
+    if rec is None and station.ctx.record_error is None:
         rec = open_recorder(station)
     if rec is None:
-        if "record_error" in station.resources:
+        if station.ctx.record_error is not None:
             station.bus.publish("alert", Alert(station.clock.now(), "recording_stopped",
-                                               f"recording could not start ({station.resources['record_error']}); "
+                                               f"recording could not start ({station.ctx.record_error}); "
                                                "the live view goes on, nothing is recorded"))
         return
-    station.resources.setdefault("loop", asyncio.get_running_loop())
+    station.ctx.loop = station.ctx.loop or asyncio.get_running_loop()
     clock = station.clock.now
     subs = {topic: station.bus.subscribe(topic, policy=policy, maxsize=100_000)
             for topic, policy in TOPICS.items()}
@@ -189,7 +189,7 @@ class _AlertLog:
         self.rec, self.station = rec, station
         self.ids: set[int] = set()
         self.pending: list[tuple[float, Alert]] = []
-        self.numbering = any(name == "alerts" for name, *_ in getattr(station, "_stages", []))
+        self.numbering = station.has_stage("alerts")
 
     def seen(self, t: float, a: Alert) -> None:
         if a.id:

@@ -8,13 +8,13 @@ truth_stage
     processed frame's tracks (bus "tracks") to the people in that same frame (by sequence number,
     box IoU >= 0.3, greedy), so each track is known to be a person, and scores the matcher's tags
     (bus "tags") against the watch that person wears. `station.state.stats["truth"]` holds the score
-    (see `TruthScore.summary()`), `station.resources["truth_score"]` the TruthScore itself.
+    (see `TruthScore.summary()`), `station.ctx.truth_score` the TruthScore itself.
 
 sim_perception_stage
     Instead of the CNN stack: bus "frame" (newest wins) -> drivers.sim.perception.SimPerception on
     the in-process world's truth for that frame's camera pose and capture time -> bus "tracks",
     exactly as gcs/stages/perception.py publishes them. It needs the world in this process
-    (`station.resources["sim_world"]`, a ZenohWorld, as `gcs demo` puts it there); it is never used
+    (`station.ctx.sim_world`, a ZenohWorld, as `gcs demo` puts it there); it is never used
     unless asked for (`gcs demo --perception sim`), for crowds the real stack cannot run at speed.
 """
 from __future__ import annotations
@@ -192,7 +192,7 @@ async def truth_stage(station) -> None:
 
     drone_id = station.cfg.get("zenoh", {}).get("drone_id", "drone1")
     score = TruthScore()
-    station.resources["truth_score"] = score
+    station.ctx.truth_score = score
     tracks = station.bus.subscribe("tracks")
     tags = station.bus.subscribe("tags")
     inbox: list[dict] = []
@@ -231,7 +231,7 @@ async def truth_stage(station) -> None:
 
 
 async def sim_perception_stage(station) -> None:
-    world = station.resources.get("sim_world")
+    world = station.ctx.sim_world
     if world is None:
         raise RuntimeError("--perception sim needs the simulated world in this process (gcs demo)")
     from drivers.sim.perception import SimPerception

@@ -1,6 +1,6 @@
 """The drone-link stages: keep `station.state.vehicle` current, carry out the pilot's intents, alert.
 
-`stage(station)` needs `station.resources["vehicle"]` (a VehicleLink). It connects (retrying until the
+`stage(station)` needs `station.ctx.vehicle` (a VehicleLink). It connects (retrying until the
 station stops), then at 10 Hz stores the VehicleState in `station.state.vehicle` and publishes it on
 the bus "vehicle"; it executes every "intent" the vehicle understands through the link, and raises
 Alerts: `link_lost` (within `vehicle.link_loss_s` of the last heartbeat), `link_restored`,
@@ -14,7 +14,7 @@ A script never fights the pilot. `ScriptedFlight` is what a scripted flight (thi
 `gcs fly --plan`) commands through: the moment a pilot intent (any flight or gimbal intent) arrives,
 or telemetry shows a flight mode (or a disarm) the script did not ask for - an RC switch, another
 ground station, a failsafe - the script stops commanding for good, says so (log line and an alert
-`pilot_control`: "pilot has control, script stopped"), and `station.resources["pilot_control"]` says
+`pilot_control`: "pilot has control, script stopped"), and `station.ctx.pilot_control` says
 when and why. `duration_stage` ends the station at `--duration`, but never under a pilot who is
 flying: then it waits until the vehicle has landed and disarmed (or Ctrl-C).
 """
@@ -48,7 +48,7 @@ def _alert(station: "Station", kind: str, message: str, subject: str = "") -> No
 
 
 async def stage(station: "Station") -> None:
-    link: VehicleLink = station.resources["vehicle"]
+    link: VehicleLink = station.ctx.vehicle
     vcfg = station.cfg.get("vehicle", {})
     intents = station.bus.subscribe("intent")
     await _connect(station, link, float(vcfg.get("timeout_s", 10.0)))
@@ -71,7 +71,6 @@ async def _connect(station: "Station", link: VehicleLink, timeout_s: float) -> N
     while not station.stopping:
         try:
             await link.connect(timeout_s)
-            station.resources["vehicle_connected_at_s"] = station.clock.now()
             return
         except NotConnected as e:
             if not warned:
@@ -115,8 +114,8 @@ def mission_enu(plan: MissionPlan, home: GeoPoint) -> list[tuple[float, float, f
 def show_mission(station: "Station", plan: MissionPlan) -> None:
     home = station.state.vehicle.home or plan.home
     if home is not None:
-        station.resources["mission_enu_m"] = mission_enu(plan, home)
-    station.resources["mission_plan"] = plan
+        station.ctx.mission_enu_m = mission_enu(plan, home)
+    station.ctx.mission_plan = plan
 
 
 async def _mission_on_board(station: "Station", link: VehicleLink) -> None:
@@ -128,7 +127,7 @@ async def _mission_on_board(station: "Station", link: VehicleLink) -> None:
     except VehicleError as e:
         log.info("no mission read from the vehicle: %s", e)
         return
-    if plan.items and "mission_plan" not in station.resources:
+    if plan.items and station.ctx.mission_plan is None:
         show_mission(station, plan)
 
 
@@ -205,7 +204,7 @@ async def execute(station: "Station", link: VehicleLink, intent: Intent) -> None
         else:
             await link.point_gimbal_at(*_target(station, a, altitude="ground"))
     elif n == "follow":
-        station.resources["follow"] = a.get("key") or a.get("track_id")
+        station.ctx.follow = a.get("key") or a.get("track_id")
     elif n == "photo":
         await link.take_photo()
     elif n == "video_start":
@@ -215,9 +214,9 @@ async def execute(station: "Station", link: VehicleLink, intent: Intent) -> None
 
 
 async def _gimbal_control(station: "Station", link: VehicleLink) -> None:
-    if not station.resources.get("gimbal_controlled"):
+    if not station.ctx.gimbal_controlled:
         await link.gimbal_take_control()
-        station.resources["gimbal_controlled"] = True
+        station.ctx.gimbal_controlled = True
 
 
 async def _run_intent(station: "Station", link: VehicleLink, intent: Intent) -> None:
@@ -228,7 +227,7 @@ async def _run_intent(station: "Station", link: VehicleLink, intent: Intent) -> 
         what = f"missing argument {e}" if isinstance(e, KeyError) else str(e)
         _alert(station, "command_failed", f"{intent.name} failed: {what}")
         if isinstance(e, NotConnected):
-            station.resources["gimbal_controlled"] = False
+            station.ctx.gimbal_controlled = False
 
 
 # Intents run in order within a lane (a `hold` then `land` must not land first and then hold), and
@@ -267,7 +266,7 @@ async def _follow_loop(station: "Station", link: VehicleLink, period_s: float = 
     """Keep the camera on the followed person: their track's ground point, re-aimed every second."""
     while True:
         await asyncio.sleep(period_s)
-        key = station.resources.get("follow")
+        key = station.ctx.follow
         if not key:
             continue
         track_id = key
@@ -301,7 +300,7 @@ async def status_line_stage(station: "Station", *, stream=None, period_s: float 
     while True:
         await asyncio.sleep(period_s)
         line = status_line(station.state.vehicle, station.clock.now())
-        pilot = station.resources.get("pilot_control")
+        pilot = station.ctx.pilot_control
         if pilot and pilot.get("script"):
             line += f"  PILOT HAS CONTROL ({pilot['script']} stopped)"
         print(line, file=out, flush=True)
@@ -315,20 +314,19 @@ class PilotHasControl(Exception):
 
 def script_lock(station: "Station") -> asyncio.Lock:
     """Held while a script sends a command; the pilot's intents wait for it, so theirs come last."""
-    lock = station.resources.get("flight_script_lock")
+    lock = station.ctx.flight_script_lock
     if lock is None:
-        lock = station.resources["flight_script_lock"] = asyncio.Lock()
+        lock = station.ctx.flight_script_lock = asyncio.Lock()
     return lock
 
 
 def pilot_took_control(station: "Station", reason: str) -> bool:
     """The pilot (or the vehicle: RC, another GCS, a failsafe) is in charge from now on. Says so once,
     with an alert, when a script was flying. True the first time."""
-    station.resources["pilot_in_control"] = True
-    if station.resources.get("pilot_control"):
+    if station.ctx.pilot_control:
         return False
-    script = station.resources.get("script_name")
-    station.resources["pilot_control"] = {"t_s": station.clock.now(), "reason": reason, "script": script}
+    script = station.ctx.script_name
+    station.ctx.pilot_control = {"t_s": station.clock.now(), "reason": reason, "script": script}
     if script:
         _alert(station, "pilot_control", f"pilot has control, script stopped ({reason})", script)
     return True
@@ -349,15 +347,15 @@ class ScriptedFlight:
         self._modes: frozenset[str] | None = None  # None: nothing commanded yet, any mode is the pilot's
         self._armed: bool | None = None
         self.allow = None  # optional extra predicate (mode -> bool), e.g. "the mission has finished"
-        station.resources["script_name"] = name
+        station.ctx.script_name = name
 
     @property
     def stopped(self) -> bool:
-        return bool(self.station.resources.get("pilot_control"))
+        return bool(self.station.ctx.pilot_control)
 
     def check(self) -> None:
         if self.stopped:
-            raise PilotHasControl(self.station.resources["pilot_control"]["reason"])
+            raise PilotHasControl(self.station.ctx.pilot_control["reason"])
 
     def expect(self, *modes: str, armed: bool | None = None) -> None:
         """From now on these modes (and the one the vehicle is in now) are the script's doing."""
@@ -406,7 +404,7 @@ class ScriptedFlight:
                 pilot_took_control(self.station, why)
 
     def close(self) -> None:
-        self.station.resources.pop("script_name", None)
+        self.station.ctx.script_name = None
 
 
 def pilot_flying(s: VehicleState) -> bool:
@@ -422,7 +420,7 @@ async def duration_stage(station: "Station", *, duration_s: float, stream=None, 
     end_s = station.clock.now() + duration_s  # from the station's start (set-up before it is not counted)
     while station.clock.now() < end_s:
         await asyncio.sleep(period_s)
-    if station.resources.get("pilot_control") and pilot_flying(station.state.vehicle):
+    if station.ctx.pilot_control and pilot_flying(station.state.vehicle):
         msg = (f"--duration {duration_s:g} s is up, but the pilot has control and the vehicle is flying: the "
                "station stays up until it has landed and disarmed (Ctrl-C to quit and leave it as it is)")
         log.warning("%s", msg)
@@ -436,7 +434,7 @@ async def duration_stage(station: "Station", *, duration_s: float, stream=None, 
 async def flight_script_stage(station: "Station", *, duration_s: float | None, altitude_m: float = 10.0,
                               path=None, path_period_s: float = 1.0) -> None:
     """Arm, take off, hover, land so that the vehicle is down before `duration_s` (station time) runs out;
-    with no duration it stays up until the pilot acts. Writes the outcome to resources["flight_script"]
+    with no duration it stays up until the pilot acts. Writes the outcome to station.ctx.flight_script
     (took_off, landed, error, pilot: the reason the pilot has control, if they took it).
 
     `path(t_s)` (optional, e.g. a scenario's `drone_at`) gives where the drone should be at t: an object
@@ -444,9 +442,8 @@ async def flight_script_stage(station: "Station", *, duration_s: float | None, a
     there through the link (goto + gimbal, re-aimed every `path_period_s`) instead of hovering over home.
     Once the pilot has control (see ScriptedFlight) the script sends nothing more - no landing at the
     end of `duration_s` either."""
-    result = station.resources.setdefault("flight_script", {"took_off": False, "landed": False, "error": None,
-                                                            "pilot": None})
-    link: VehicleLink = station.resources["vehicle"]
+    result = station.ctx.flight_script = {"took_off": False, "landed": False, "error": None, "pilot": None}
+    link: VehicleLink = station.ctx.vehicle
     script = ScriptedFlight(station, "flight script")
     watcher = asyncio.create_task(script.watch(), name="flight_script:watch")
     try:

@@ -25,7 +25,6 @@ async def video_source_stage(station) -> None:
     except VideoError as e:
         station.bus.publish("alert", Alert(station.clock.now(), "video_lost", f"video {uri}: {e}"))
         raise
-    station.resources["video_source"] = source
     t0, n = station.clock.now(), 0
     try:
         async for frame in aframes(source):
@@ -41,7 +40,6 @@ async def video_source_stage(station) -> None:
                                             "fps": round(n / max(station.clock.now() - t0, 1e-9), 2)}
     finally:
         source.close()
-        station.resources.pop("video_source", None)
 
 
 log = logging.getLogger("gcs.stages.video_source")
@@ -52,7 +50,7 @@ async def discovered_video_stage(station) -> None:
     """`video.source = "mavlink"`: the stream the vehicle's camera names in VIDEO_STREAM_INFORMATION
     (MAVSDK's camera plugin), opened as video.source would be. A camera that does not answer fails
     this stage (CommandTimeout), and the supervisor asks again with backoff."""
-    link = station.resources.get("vehicle")
+    link = station.ctx.vehicle
     ask = getattr(link, "video_stream_uri", None)
     if ask is None:
         raise RuntimeError("video.source = mavlink: this vehicle link cannot ask the camera for its stream")

@@ -60,7 +60,6 @@ async def watches_stage(station) -> None:
 
     link.add_listener(handoff.put)
     link.start()
-    station.resources["watch_link"] = link
     try:
         while not station.stopping:
             await asyncio.sleep(POLL_S)
@@ -78,7 +77,6 @@ async def watches_stage(station) -> None:
         state.stats["watches"] = link.stats
         tags_sub.close()
         link.close()
-        station.resources.pop("watch_link", None)
         release_session(station)
 
 

@@ -5,14 +5,11 @@ Whenever a frame arrives on the bus "frame" (and at least `web.rate_hz` times a 
 and hands it to both views off the event loop (overlay drawing and JPEG encoding take milliseconds). Clicks come back from viser's threads as Intents and are published on
 the bus "intent" from the loop thread.
 
-Optional station resources it draws when present (others may fill them):
-  station.resources["mission_plan"]      a drivers.vehicle.MissionPlan: its path, and its geofence's
-                                         exclusion polygons as no-go zones (a "mission_upload" intent
-                                         seen on the bus sets it too)
-  station.resources["mission_enu_m"]     list of (east, north, up) waypoints, when there is no plan
-  station.resources["no_go_zones_en_m"]  list of polygons [(east, north), ...] (added to cfg alerts.no_go_zones)
-Control changes and refusals (ui.web's audit lines) go on the bus "control" as text; the record stage
-keeps them as mission events. It publishes station.resources["web"] = {"pilot": WebView, "supervisor": WebView} once serving.
+What it draws when present (the vehicle stage fills them):
+  station.ctx.mission_plan   a drivers.vehicle.MissionPlan: its path, and its geofence's exclusion
+                             polygons as no-go zones (a "mission_upload" intent seen on the bus sets it too)
+  station.ctx.mission_enu_m  list of (east, north, up) waypoints, when there is no plan
+It sets station.ctx.web = {"pilot": WebView, "supervisor": WebView} once serving.
 """
 from __future__ import annotations
 
@@ -189,7 +186,7 @@ async def web_stage(station) -> None:
         print(f"gcs: web view not started: {e}", file=sys.stderr)
         station.stop()
         return
-    station.resources["web"] = {"pilot": views[0], "supervisor": views[1]}
+    station.ctx.web = {"pilot": views[0], "supervisor": views[1]}
     builder = ViewStateBuilder(hfov_deg=float(station.cfg.get("video", {}).get("hfov_deg", 70.0)))
     postures = station.bus.subscribe("posture")
     frames = station.bus.subscribe("frame", policy="latest")
@@ -206,8 +203,8 @@ async def web_stage(station) -> None:
                 builder.add_posture(p)
             for intent in intents.drain():
                 if intent.name == "mission_upload":
-                    station.resources["mission_plan"] = _plan_of(intent.args) or station.resources.get("mission_plan")
-            plan = station.resources.get("mission_plan")
+                    station.ctx.mission_plan = _plan_of(intent.args) or station.ctx.mission_plan
+            plan = station.ctx.mission_plan
             origin = _origin(station.state)
             if plan is not None and origin is not None and plan is not plan_seen:
                 try:
@@ -218,9 +215,8 @@ async def web_stage(station) -> None:
                     plan_seen = plan
             now = station.clock.now()
             vs = builder.build(station.state, now_s=now, wall_offset_s=time.time() - now,
-                               mission_enu_m=plan_path or station.resources.get("mission_enu_m", ()),
-                               no_go_zones_en_m=zones_cfg + plan_zones
-                               + list(station.resources.get("no_go_zones_en_m", ())))
+                               mission_enu_m=plan_path or station.ctx.mission_enu_m,
+                               no_go_zones_en_m=zones_cfg + plan_zones)
             await asyncio.to_thread(_render_all, views, vs)
             # next round: as soon as a new frame arrives (video latency), at least every `period`
             try:
@@ -231,6 +227,6 @@ async def web_stage(station) -> None:
         intents.close()
         frames.close()
         postures.close()
-        station.resources.pop("web", None)
+        station.ctx.web = None
         for v in views:
             await asyncio.to_thread(v.stop)

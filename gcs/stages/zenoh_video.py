@@ -23,9 +23,8 @@ async def zenoh_video_stage(station) -> None:
     session = acquire_session(station)
     drone_id = station.cfg.get("zenoh", {}).get("drone_id", "drone1")
     source = ZenohVideoSource(session, drone_id, clock=station.clock.now).start()
-    station.resources["zenoh_video"] = source
     raw = None
-    rec = station.resources.get("recorder")
+    rec = station.ctx.recorder
     if rec is not None and station.cfg.get("record", {}).get("raw_video", True):
         from gcs.recording.raw_video import RawVideoRecorder  # the drone's H.264 as MP4, not re-encoded
 
@@ -57,7 +56,6 @@ async def zenoh_video_stage(station) -> None:
         source.close()
         if raw is not None:
             raw.close()
-        station.resources.pop("zenoh_video", None)
         release_session(station)
 
 

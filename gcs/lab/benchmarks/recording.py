@@ -223,7 +223,7 @@ def record_crowd(root: Path, *, duration_s: float, record: bool = True, people: 
 
     async def main():
         station = Station(cfg)
-        station.resources["loop"] = asyncio.get_running_loop()
+        station.ctx.loop = asyncio.get_running_loop()
         rec = record_stage.open_recorder(station) if record else None
         if record:
             station.add_stage("record", record_stage.stage)

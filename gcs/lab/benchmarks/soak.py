@@ -69,7 +69,7 @@ def soak(minutes: float, watches: int, rate_hz: float, batch_hz: float, people: 
     floor_sub = floor_session.declare_subscriber(
         "aerotag/station/*/people", lambda s: people_msgs.__setitem__("n", people_msgs["n"] + 1))
     st = Station({"station": {"id": "soak"}, "zenoh": {"fetch_profiles": False}, "stations": {"people_hz": 5}})
-    st.resources["zenoh"] = session
+    st.ctx.zenoh = session
     from dataclasses import replace
     st.state.vehicle = replace(st.state.vehicle, home=GeoPoint(47.3977, 8.5456, 488.0))
     # Fixed-size histograms (0.5 ms bins up to 60 s), so that measuring adds no memory growth of its own.

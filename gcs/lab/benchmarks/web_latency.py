@@ -106,13 +106,13 @@ def run(args: argparse.Namespace) -> int:
     th.start()
     try:
         deadline = time.monotonic() + 60
-        while "station" not in holder or "web" not in holder["station"].resources:
+        while "station" not in holder or holder["station"].ctx.web is None:
             if time.monotonic() > deadline or not th.is_alive():
                 print("web-latency: the station did not start its web view")
                 return 1
             time.sleep(0.1)
         station = holder["station"]
-        views = station.resources["web"]
+        views = station.ctx.web
         encoded: dict[int, float] = {}
         views["pilot"].encoder.on_encoded = lambda seq, t: encoded.setdefault(seq, t)
         w, h = (int(v) for v in args.viewport.split("x"))
