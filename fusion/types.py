@@ -221,10 +221,20 @@ class Tag:
 
 # ---------------------------------------------------------------- the station's state
 
+# What the station alerts the pilot about (gcs/stages/alerts.py raises the first five; other stages the rest).
+AlertKind = Literal["fall", "unknown_person", "watch_offline", "link_lost", "no_go_zone", "link_restored",
+                    "low_battery", "gps_lost", "command_failed", "pilot_control", "vehicle_message", "video_lost",
+                    "recording_stopped", "data_dropped", "previous_crash"]
+# What the pilot can ask of the station (ui/controls.py, the web view; the vehicle stage carries them out).
+IntentName = Literal["arm", "disarm", "takeoff", "land", "rtl", "hold", "goto", "mission_start", "mission_pause",
+                     "mission_upload", "gimbal", "point_at", "follow", "photo", "video_start", "video_stop",
+                     "ack_alert"]
+
+
 @dataclass(frozen=True, slots=True)
 class Alert:
     t_s: float
-    kind: str  # fall, unknown_person, watch_offline, link_lost, no_go_zone, ...
+    kind: AlertKind
     message: str  # no profile data beyond what the pilot may see
     subject: str = ""  # track or watch id
     position_en_m: tuple[float, float] | None = None
@@ -238,8 +248,7 @@ class Alert:
 class Intent:
     """A request from the pilot (web view) to the station: name + arguments."""
 
-    name: str  # arm, disarm, takeoff, land, rtl, hold, goto, mission_start, mission_pause,
-    #            gimbal, point_at, follow, ack_alert
+    name: IntentName
     args: dict = field(default_factory=dict)
     origin: str = "ui"
 

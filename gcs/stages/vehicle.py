@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 from drivers.vehicle import MissionPlan, NotConnected, VehicleError, VehicleLink
 from fusion.geodesy import enu_to_geo, geo_to_enu
-from fusion.types import Alert, GeoPoint, Intent, VehicleState
+from fusion.types import Alert, AlertKind, GeoPoint, Intent, VehicleState
 
 if TYPE_CHECKING:
     from gcs.station import Station
@@ -41,7 +41,7 @@ VEHICLE_INTENTS = frozenset({"arm", "disarm", "takeoff", "land", "rtl", "hold", 
                              "video_start", "video_stop"})
 
 
-def _alert(station: "Station", kind: str, message: str, subject: str = "") -> None:
+def _alert(station: "Station", kind: AlertKind, message: str, subject: str = "") -> None:
     a = Alert(station.clock.now(), kind, message, subject)
     log.warning("alert %s: %s", kind, message)
     station.bus.publish("alert", a)
