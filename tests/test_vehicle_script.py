@@ -51,7 +51,7 @@ class Flight:
 
     @property
     def script(self) -> dict:
-        return self.station.ctx.flight_script
+        return self.station.ctx.flight_script or {}
 
     def intent(self, name: str, **args) -> None:
         self.lt.call(self.station.bus.publish, "intent", Intent(name, args, origin="web"))
