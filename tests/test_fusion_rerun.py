@@ -20,16 +20,21 @@ def _tag_sets(m: Mission, method: str) -> list[list[tuple]]:
                           "ORDER BY track_id", (sid,)).fetchall() for (sid,) in sets]
 
 
-async def world_stage(station, *, duration_s: float, fps: float = 10.0) -> None:
+async def world_stage(station, *, steps: int, max_s: float = 120.0, fps: float = 10.0) -> None:
     """The demo world's tracks (simulated perception, no rendering: the posture models read skeletons)
-    and its watches' IMU, on the bus in real time."""
+    and its watches' IMU, on the bus in real time, until fusion has made `steps` steps since it first
+    named a watch (however long the models take to load on a busy machine)."""
     world = World(load_scenario("demo"))
     perception = world.perception()
-    batches = sorted(((t, b) for w in world.watches for t, b in world.imu_batches(w.watch_id, 0.0, duration_s)),
+    batches = sorted(((t, b) for w in world.watches for t, b in world.imu_batches(w.watch_id, 0.0, max_s)),
                      key=lambda x: x[0])
+    tags = station.bus.subscribe("tags")
     image = np.zeros((36, 64, 3), np.uint8)
-    t0, k, seq = station.clock.now(), 0, 0
-    while (t := station.clock.now() - t0) < duration_s:
+    t0, k, seq, fused, named = station.clock.now(), 0, 0, 0, False
+    while (t := station.clock.now() - t0) < max_s and fused < steps:
+        for step in tags.drain():
+            named = named or any(tg.watch_id is not None for tg in step)
+            fused += named
         while k < len(batches) and batches[k][0] <= t:
             b = batches[k][1]
             station.bus.publish("imu", ImuBatch(b.watch_id, b.seq, b.t_watch_s, b.rate_hz, b.acc_m_s2, b.gyro_rad_s,
@@ -52,10 +57,10 @@ def test_rerun_with_the_live_settings_reproduces_the_live_tags(tmp_path):
         station = Station(cfg)
         rec = record_stage.open_recorder(station)
         station.add_stage("record", record_stage.stage)
-        station.add_stage("world", lambda s: world_stage(s, duration_s=20.0))
+        station.add_stage("world", lambda s: world_stage(s, steps=10))
         station.add_stage("posture", posture_stage)
         station.add_stage("fusion", fusion_stage)
-        await station.run(60)
+        await station.run(180)
         return rec
 
     rec = asyncio.run(main())
