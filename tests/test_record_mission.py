@@ -406,7 +406,7 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
     from gcs.station import Station
 
     cfg = load_config(None, [f"record.dir={json.dumps(str(tmp_path))}"])
-    live: list = []  # the station's alerts at the end, as it had them
+    at_end: list = []  # the station's alerts at the end, as it had them
 
     async def pilot(station):
         bus = station.bus
@@ -418,7 +418,7 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
         live = list(station.state.alerts)
         bus.publish("intent", Intent("ack_alert", {"id": live[0].id}, origin="pilot@127.0.0.1"))
         await asyncio.sleep(1.0)
-        live.extend(station.state.alerts)
+        at_end.extend(station.state.alerts)
         station.stop()
 
     async def main():
@@ -431,6 +431,7 @@ def test_alerts_are_recorded_as_the_station_had_them_with_acknowledgements(tmp_p
         return rec, station
 
     rec, station = asyncio.run(main())
+    live = at_end
     assert len(live) == 1 and live[0].acknowledged_s is not None
     with Mission.open(rec.path) as m:
         recorded = m.alerts_until(m.t1_s + 10)
