@@ -85,17 +85,14 @@ def model_chain_stream(name: str, *, fps: float, period: float, max_s: float | N
 
 
 def fuse_feed(feed, method: str) -> list[tuple[float, str, str | None, float]]:
-    """Replay a model_chain_stream feed through the live FusionEngine: (t, track, watch, conf) per tag."""
-    from gcs.stages.fusion import FusionEngine
+    """Replay a model_chain_stream feed through the live FusionEngine (its posture estimates carry the
+    ground positions and watch motion): (t, track, watch, conf) per tag."""
+    from fusion.identity_engine import FusionEngine
 
     fuser = FusionEngine(method)
     tags = []
     for item in feed:
-        if item[0] == "imu":
-            fuser.add_imu(item[1])
-        elif item[0] == "tracks":
-            fuser.add_tracks(item[1], item[2], arrival_s=item[1])
-        else:
+        if item[0] == "posture":
             tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.add_posture(item[1])]
     tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.flush()]
     return tags
