@@ -138,5 +138,5 @@ def test_the_e2e_eval_feeds_the_fuser_what_the_posture_models_say():
     assert any(len(e.probs) == len(POSTURES) for e in video)
     assert any(len(e.probs) == len(POSTURES) for e in watch)
     tags = fuse_feed(feed, "calibrated")
-    assert len(tags) == len({(round(e.t_s, 6), e.subject_id) for e in video})
+    assert len(tags) == len(video)  # one step per emission: a track coasting through two gets two tags
     assert 0.0 <= score_tags(tags, assign_at, person_watch) <= 1.0
