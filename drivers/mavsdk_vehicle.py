@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.mavlink_transport import Transport, TransportError
+from drivers.mavsdk_pilot import PilotCommands
 from drivers.tlog import TlogWriter
 from drivers.vehicle_pose import TelemetryGeometry
 from drivers.vehicle import (CommandDenied, CommandTimeout, MissionItem, MissionPlan, MissionProgress,
@@ -141,7 +142,7 @@ class CameraRequestFilter:
         return b"".join(out) if dropped else data
 
 
-class MavsdkVehicle:
+class MavsdkVehicle(PilotCommands):
     """A MAVLink vehicle through MAVSDK. `url`: udpin://, udpout://, tcpout://, serial:// (see transport).
 
     Options: `tlog` (path to record both directions), `link_loss_s` (loss is reported within this many
@@ -289,6 +290,7 @@ class MavsdkVehicle:
                 src = (msg.get_srcSystem(), msg.get_srcComponent())
                 if self._autopilot_id is None:
                     self._autopilot_id = src
+                    self._autopilot_type = msg.autopilot
                 if src == self._autopilot_id:
                     now = time.monotonic()
                     if self._last_hb and now - self._last_hb >= self._loss_after_s:

@@ -31,6 +31,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from drivers.sim import fence as sim_fence
+from drivers.sim import manual as sim_manual
 from fusion.types import CameraIntrinsics, CameraPose, GeoPoint
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -212,6 +214,12 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MNT_RATE_PITCH": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),  # gimbal slew, deg/s
     "MNT_RATE_YAW": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "COM_RC_IN_MODE": (4.0, mavlink.MAV_PARAM_TYPE_INT32),  # 4 = no RC needed
+    "COM_RC_LOSS_T": (0.5, mavlink.MAV_PARAM_TYPE_REAL32),  # sticks older than this count as centred
+    "MPC_VEL_MANUAL": (10.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_MAN_Y_MAX": (150.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "GF_ACTION": (2.0, mavlink.MAV_PARAM_TYPE_INT32),  # drivers/sim/fence.py GF_ACTIONS; 2 = Hold
+    "GF_MAX_HOR_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),  # 0 = no limit
+    "GF_MAX_VER_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),
 }
 
 
@@ -400,6 +408,8 @@ class SimVehicle:
         self._wind_rng = np.random.default_rng([self.wind.seed, 17])
         self.wind_learnt = np.zeros(2)
         self.wind_now = np.array(self.wind.steady_en())
+        self.fence = sim_fence.FenceStore()
+        self.sticks = sim_manual.Sticks()
         # camera
         self.image_index = 0
         self.recording_since: float | None = None
@@ -710,7 +720,9 @@ class SimVehicle:
                 self._descend(dt)
         elif mode == "MISSION":
             self._mission_step(dt, now)
-        else:  # POSCTL etc.: hold still
+        elif mode in sim_manual.MANUAL_MODES:
+            sim_manual.fly(self, dt)
+        else:
             self.ve = self.vn = self.vu = 0.0
         drift = self._wind_step(dt)
         # integrate
@@ -748,6 +760,25 @@ class SimVehicle:
             self._statustext("Low battery level", mavlink.MAV_SEVERITY_WARNING)
         # gimbal: the manager turns the setpoint (or the ROI) into device angles; the device slews
         self._gimbal_step(dt)
+        self._fence_step()
+
+    def _fence_step(self) -> None:
+        if not self.armed or self.landed:
+            self.fence.breached = None
+            return
+        why = self.fence.check(self.e, self.n, self.u, lambda la, lo: geo_to_enu(self.home, la, lo),
+                               self.params["GF_MAX_HOR_DIST"][0], self.params["GF_MAX_VER_DIST"][0])
+        if why is None:
+            return
+        action = sim_fence.GF_ACTIONS.get(int(self.params["GF_ACTION"][0]), "hold")
+        self._statustext(f"Geofence breached: {why}; action {action}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        if action == "hold":
+            self.target, self.target_yaw = (self.e, self.n, self.u), None
+            self._set_mode(MAIN_AUTO, SUB_LOITER)
+        elif action == "return":
+            self._set_mode(MAIN_AUTO, SUB_RTL)
+        elif action in ("land", "terminate"):
+            self._set_mode(MAIN_AUTO, SUB_LAND)
 
     def _wind_step(self, dt: float) -> np.ndarray:
         """Advance the wind; in the air, add the part the controller has not learnt yet to the ground
@@ -927,14 +958,18 @@ class SimVehicle:
             self._mission_item(m, t == "MISSION_ITEM")
         elif t == "MISSION_REQUEST_LIST":
             mtype = getattr(m, "mission_type", 0)
-            n = len(self.mission) if mtype == mavlink.MAV_MISSION_TYPE_MISSION else 0
+            n = len(self.mission) if mtype == mavlink.MAV_MISSION_TYPE_MISSION else len(self.fence.items.get(mtype, []))
             self._send(self._ap, self._ap.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mtype))
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._mission_send_item(m)
         elif t == "MISSION_CLEAR_ALL":
-            if getattr(m, "mission_type", 0) in (0, mavlink.MAV_MISSION_TYPE_ALL):
+            ctype = getattr(m, "mission_type", 0)
+            if ctype in (0, mavlink.MAV_MISSION_TYPE_ALL):
                 self.mission, self.mission_current, self.mission_reached = [], 0, -1
                 self.mission_state = mavlink.MISSION_STATE_NO_MISSION
+            for t in self.fence.items:
+                if ctype in (t, mavlink.MAV_MISSION_TYPE_ALL):
+                    self.fence.items[t] = []
             self._send(self._ap, self._ap.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
                                                                  mavlink.MAV_MISSION_ACCEPTED, getattr(m, "mission_type", 0)))
         elif t == "MISSION_SET_CURRENT":
@@ -946,6 +981,9 @@ class SimVehicle:
             self._gimbal_setpoint(math.degrees(pitch), math.degrees(yaw), m.flags)
         elif t == "SETUP_SIGNING":
             self._setup_signing(m)
+        elif t == "MANUAL_CONTROL":
+            if m.target in (0, SYSTEM_ID):
+                self.sticks.update(m)
 
     def _param_value(self, name: str, index: int) -> None:
         value, ptype = self.params[name]
@@ -956,7 +994,9 @@ class SimVehicle:
     def _mission_count(self, m) -> None:
         mtype = getattr(m, "mission_type", 0)
         src = (m.get_srcSystem(), m.get_srcComponent())
-        if mtype != mavlink.MAV_MISSION_TYPE_MISSION or m.count == 0:
+        if mtype not in (0, sim_fence.MISSION_TYPE_FENCE, sim_fence.MISSION_TYPE_RALLY) or m.count == 0:
+            if mtype in self.fence.items:
+                self.fence.items[mtype] = []
             if mtype == mavlink.MAV_MISSION_TYPE_MISSION:
                 self.mission, self.mission_current, self.mission_state = [], 0, mavlink.MISSION_STATE_NO_MISSION
             self._send(self._ap, self._ap.mav.mission_ack_encode(*src, mavlink.MAV_MISSION_ACCEPTED, mtype))
@@ -979,6 +1019,12 @@ class SimVehicle:
             missing = min(set(range(up["count"])) - set(up["items"]))
             self._send(self._ap, self._ap.mav.mission_request_int_encode(*up["src"], missing, up["mtype"]))
             return
+        if up["mtype"] in self.fence.items:
+            self.fence.items[up["mtype"]] = [up["items"][i] for i in range(up["count"])]
+            self.fence.breached = None
+            self._upload = None
+            self._send(self._ap, self._ap.mav.mission_ack_encode(*up["src"], mavlink.MAV_MISSION_ACCEPTED, up["mtype"]))
+            return
         self.mission = [up["items"][i] for i in range(up["count"])]
         self.mission_current, self.mission_reached = 0, -1
         self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
@@ -987,11 +1033,13 @@ class SimVehicle:
         self._next["slow"] = 0.0
 
     def _mission_send_item(self, m) -> None:
-        if not 0 <= m.seq < len(self.mission):
+        mtype = getattr(m, "mission_type", 0)
+        items = self.fence.items.get(mtype, self.mission) if mtype else self.mission
+        if not 0 <= m.seq < len(items):
             self._send(self._ap, self._ap.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                                                 mavlink.MAV_MISSION_INVALID_SEQUENCE, 0))
+                                                                 mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype))
             return
-        it = self.mission[m.seq]
+        it = items[m.seq]
         self._send(self._ap, self._ap.mav.mission_item_int_encode(
             m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
             1 if it.seq == self.mission_current else 0, it.autocontinue, *it.params, it.x, it.y, it.z,

@@ -1,0 +1,182 @@
+"""What a pilot does beyond arm/take off/land, through MAVSDK: flight modes by name (PX4 and
+ArduPilot), speed and altitude changes, parameters (the param plugin), geofence and rally points
+(the geofence and mission-raw plugins), manual control (MANUAL_CONTROL through the manual-control
+plugin). A mixin of `MavsdkVehicle` (it relies on its `_do`, `_system`, `_plugins`, `_s`).
+
+Flight modes go as MAV_CMD_DO_SET_MODE through MAVSDK's mavlink-direct plugin (MAVSDK's action
+plugin only knows its own handful of modes), to the component whose heartbeat named the autopilot,
+and the COMMAND_ACK's result decides: anything but ACCEPTED is a `CommandDenied` naming it.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+from drivers import flight_modes
+from drivers.geofence import FenceCircle, FencePolygon, Geofence, RallyPoint
+from drivers.params_file import ParamValue
+from drivers.vehicle import CommandDenied, VehicleError
+
+_MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+               5: "IN_PROGRESS", 6: "CANCELLED"}
+MAV_CMD_DO_CHANGE_SPEED = 178
+MANUAL_STALE_S = 0.5  # the vehicle holds when sticks stop coming for this long (PX4's COM_RC_LOSS_T)
+
+
+class PilotCommands:
+    """Mixin: pilot commands for MavsdkVehicle."""
+
+    _autopilot_type: int | None = None
+    _manual_started = False
+
+    # ---------------------------------------------------------------- flight modes
+
+    @property
+    def autopilot_family(self) -> flight_modes.Family:
+        return flight_modes.family_of(self._autopilot_type)
+
+    def flight_mode_names(self) -> list[str]:
+        """The modes of the connected autopilot's family (PX4's until a heartbeat says otherwise)."""
+        return flight_modes.mode_names(self.autopilot_family)
+
+    async def _command_long(self, what: str, command: int, *params: float, component: int | None = None) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        if "direct" not in self._plugins and self._system is not None:
+            self._plugins["direct"] = MavlinkDirectAsync(self._system)
+        sysid, comp = self._autopilot_id or (1, 1)
+        p = list(params) + [0.0] * (7 - len(params))
+        fields = {"target_system": sysid, "target_component": comp if component is None else component,
+                  "command": command, "confirmation": 0, **{f"param{i + 1}": p[i] for i in range(7)}}
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, sysid, fields["target_component"], json.dumps(fields))
+        ack = await self._do(what, lambda: self._plugins["direct"].send_command(msg))
+        result = int(json.loads(ack.fields_json or "{}").get("result", -1))
+        if result != 0:
+            raise CommandDenied(f"{what}: refused by the vehicle ({_MAV_RESULT.get(result, result)})")
+
+    async def set_flight_mode(self, name: str) -> None:
+        try:
+            params = flight_modes.set_mode_params(self.autopilot_family, name)
+        except ValueError as e:
+            raise VehicleError(f"set mode: {e}") from None
+        await self._command_long(f"set mode {str(name).upper()}", flight_modes.MAV_CMD_DO_SET_MODE, *params)
+
+    # ---------------------------------------------------------------- speed and altitude
+
+    async def set_speed(self, speed_m_s: float) -> None:
+        """Ground speed from now on (DO_CHANGE_SPEED), in missions and gotos alike."""
+        if not 0.5 <= float(speed_m_s) <= 30.0:
+            raise VehicleError(f"set speed: {speed_m_s} m/s out of range (0.5..30 m/s)")
+        await self._do("set speed", lambda: self._plugins["action"].set_current_speed(float(speed_m_s)))
+
+    async def set_altitude(self, altitude_m: float) -> None:
+        """Climb or descend to `altitude_m` above home where the vehicle is (a goto to its own position)."""
+        alt = float(altitude_m)
+        if not 1.0 <= alt <= 500.0:
+            raise VehicleError(f"set altitude: {altitude_m} m out of range (1..500 m above home)")
+        pos, home = self._s.get("position"), self._s.get("home")
+        if pos is None or home is None:
+            raise VehicleError("set altitude: no position or home yet")
+        if not self._s.get("in_air", False):
+            raise VehicleError("set altitude: the vehicle is not flying (take off first)")
+        await self.goto(pos.latitude_deg, pos.longitude_deg, home.absolute_altitude_m + alt, float("nan"))
+
+    # ---------------------------------------------------------------- parameters
+
+    async def list_params(self) -> dict[str, ParamValue]:
+        """Every parameter the autopilot serves (PARAM_REQUEST_LIST through MAVSDK's param plugin)."""
+        allp = await self._do("list parameters", lambda: self._plugins["param"].get_all_params(),
+                              timeout_s=max(self.command_timeout_s, 10.0))
+        out = {p.name: ParamValue(p.name, float(p.value), True) for p in allp.int_params}
+        out.update({p.name: ParamValue(p.name, float(p.value), False) for p in allp.float_params})
+        return out
+
+    async def set_param_value(self, p: ParamValue) -> None:
+        """Set one parameter as its type on board (an INT32 parameter set as a float would be garbage)."""
+        if p.is_int:
+            if p.value != int(p.value):
+                raise VehicleError(f"set parameter {p.name}: {p.value} is not a whole number")
+            await self._do(f"set parameter {p.name}", lambda: self._plugins["param"].set_param_int(p.name, int(p.value)))
+        else:
+            await self._do(f"set parameter {p.name}", lambda: self._plugins["param"].set_param_float(p.name, float(p.value)))
+
+    # ---------------------------------------------------------------- geofence and rally
+
+    async def upload_geofence(self, fence: Geofence) -> None:
+        from mavsdk.plugins.geofence import Circle, FenceType, GeofenceData, Point, Polygon
+
+        def kind(inclusion: bool):
+            return FenceType.INCLUSION if inclusion else FenceType.EXCLUSION
+
+        data = GeofenceData(
+            polygons=[Polygon([Point(la, lo) for la, lo in p.points], kind(p.inclusion)) for p in fence.polygons],
+            circles=[Circle(Point(c.latitude_deg, c.longitude_deg), float(c.radius_m), kind(c.inclusion))
+                     for c in fence.circles])
+        self._geofence_plugin()
+        async with self._transfer():
+            if fence.empty:
+                await self._do("clear geofence", lambda: self._plugins["geofence"].clear_geofence(),
+                               timeout_s=self.mission_timeout_s)
+            else:
+                await self._do("upload geofence", lambda: self._plugins["geofence"].upload_geofence(data),
+                               timeout_s=self.mission_timeout_s)
+            if fence.rally:
+                from mavsdk.plugins.mission_raw import MissionItem as RawItem
+                items = [RawItem(seq=i, frame=3, command=5100, current=0, autocontinue=0, param1=0.0, param2=0.0,
+                                 param3=0.0, param4=0.0, x=int(round(r.latitude_deg * 1e7)),
+                                 y=int(round(r.longitude_deg * 1e7)), z=float(r.altitude_m), mission_type=2)
+                         for i, r in enumerate(fence.rally)]
+                await self._do("upload rally points", lambda: self._plugins["mission"].upload_rally_points(items),
+                               timeout_s=self.mission_timeout_s)
+
+    async def download_geofence(self) -> Geofence:
+        self._geofence_plugin()
+        async with self._transfer():
+            data = await self._do("download geofence", lambda: self._plugins["geofence"].download_geofence(),
+                                  timeout_s=self.mission_timeout_s)
+            try:
+                raw = await self._do("download rally points", lambda: self._plugins["mission"].download_rallypoints(),
+                                     timeout_s=self.mission_timeout_s)
+            except VehicleError:
+                raw = []
+        polys = tuple(FencePolygon(tuple((pt.latitude_deg, pt.longitude_deg) for pt in p.points),
+                                   int(p.fence_type) == 0) for p in data.polygons)
+        circles = tuple(FenceCircle(c.point.latitude_deg, c.point.longitude_deg, c.radius, int(c.fence_type) == 0)
+                        for c in data.circles)
+        rally = tuple(RallyPoint(r.x / 1e7, r.y / 1e7, r.z) for r in raw)
+        return Geofence(polys, circles, rally)
+
+    def _geofence_plugin(self) -> None:
+        if "geofence" not in self._plugins and self._system is not None:
+            from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+            self._plugins["geofence"] = GeofenceAsync(self._system)
+
+    # ---------------------------------------------------------------- manual control
+
+    async def manual_control(self, x: float, y: float, z: float, r: float) -> None:
+        """One MANUAL_CONTROL: x forward, y right, r yaw right in -1..1, z throttle 0..1 (0.5 holds the
+        altitude). The first call also switches to position control (POSCTL), as a pilot's sticks do."""
+        vals = [float(v) for v in (x, y, z, r)]
+        if any(v != v for v in vals) or not all(-1.0 <= v <= 1.0 for v in (vals[0], vals[1], vals[3])) \
+                or not 0.0 <= vals[2] <= 1.0:
+            raise VehicleError(f"manual control: sticks {vals} out of range (x, y, r in -1..1; z in 0..1)")
+        if "manual" not in self._plugins and self._system is not None:
+            from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+            self._plugins["manual"] = ManualControlAsync(self._system)
+        await self._do("manual control", lambda: self._plugins["manual"].set_manual_control_input(*vals))
+        if not self._manual_started or self._s.get("flight_mode") not in ("POSCTL", "ALTCTL", "MANUAL"):
+            # PX4 (and MAVSDK) want sticks flowing before the switch to a manual mode
+            if time.monotonic() - getattr(self, "_manual_switch_at", 0.0) > 1.0:
+                self._manual_switch_at = time.monotonic()
+                await self._do("manual control: position mode",
+                               lambda: self._plugins["manual"].start_position_control())
+                self._manual_started = True
+
+    async def stop_manual_control(self) -> None:
+        """Sticks released: centred sticks, then Hold (position and altitude kept)."""
+        if "manual" in self._plugins:
+            await self._do("manual control", lambda: self._plugins["manual"].set_manual_control_input(0.0, 0.0, 0.5, 0.0))
+        self._manual_started = False
+        if self._s.get("flight_mode") in ("POSCTL", "ALTCTL", "MANUAL"):
+            await self.hold()
