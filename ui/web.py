@@ -30,6 +30,7 @@ import numpy as np
 from fusion.types import Alert, Frame, GeoPoint, Intent, VehicleState
 from ui import panels
 from ui.controls import Controls
+from ui.vehicle_panel import VehiclePanel
 from ui.model import PersonRow, en_to_geo
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
 from ui.hud import HudModel, hud_html
@@ -145,6 +146,7 @@ class WebView:
         # a supervisor view without a pilot view beside it (review, watch floor) has no control to show
         self.shows_control = role == "pilot" or control is not None
         self.following: str | None = None  # the person the last follow intent sent is following
+        self.vehicle_board = None  # ui.vehicle_board.VehicleBoard, set by the station that wires this view
         self.encoder = encoder or FrameEncoder()
         self.title = title
         self.scene_period_s = 1.0 / scene_hz if scene_hz > 0 else Page.SCENE_PERIOD_S
@@ -426,11 +428,17 @@ class Page:
             self.map = MapPanel(self, gui, view.map_layer, pilot=pilot,
                                 submit=(lambda i: view.submit(self, i)) if pilot else None)
         self.controls: Controls | None = None
+        self.vehicle_panel: VehiclePanel | None = None
         if pilot:
             with tabs.add_tab("Controls"):
                 self.controls = Controls(gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                                          selected=lambda: self.selected, target_of=self.target_of,
                                          notify=self._notify, stable_key=self.stable_key)
+            with tabs.add_tab("Vehicle"):
+                self.vehicle_panel = VehiclePanel(
+                    gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
+                    board=lambda: view.vehicle_board, notify=self._notify,
+                    download=lambda name, data: client.send_file_download(name, data))
 
     # -------------------------------------------------------------- selection
 
@@ -563,6 +571,8 @@ class Page:
         if self.take is None:
             return
         self.take.visible = not mine
+        if self.vehicle_panel is not None:
+            self.vehicle_panel.set_in_control(mine)
         if self.controls is not None:
             self.controls.set_in_control(mine)
             if self.controls.following != self.view.following:
@@ -656,6 +666,8 @@ class Page:
             self._set_html("alerts", self.alerts, panels.alerts_html(vs.alerts, now_s=vs.now_s,
                                                                       wall_offset_s=vs.wall_offset_s))
             self._update_control()
+            if self.vehicle_panel is not None:
+                self.vehicle_panel.refresh()
             self._update_ack_buttons(vs.alerts)
             self._announce_new_alerts(vs.alerts)
             shown = self._live_popups(vs.alerts)

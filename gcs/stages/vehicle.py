@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from drivers.vehicle import MissionPlan, NotConnected, VehicleError, VehicleLink
 from fusion.types import Alert, GeoPoint, Intent, VehicleState
+from gcs.stages import pilot_commands
 
 if TYPE_CHECKING:
     from gcs.station import Station
@@ -39,7 +40,7 @@ LOW_BATTERY_PCT = 20.0
 EARTH_RADIUS_M = 6378137.0
 VEHICLE_INTENTS = frozenset({"arm", "disarm", "takeoff", "land", "rtl", "hold", "goto", "mission_start",
                              "mission_pause", "mission_upload", "gimbal", "point_at", "follow", "photo",
-                             "video_start", "video_stop"})
+                             "video_start", "video_stop"}) | pilot_commands.PILOT_COMMAND_INTENTS
 
 
 def _alert(station: "Station", kind: str, message: str, subject: str = "") -> None:
@@ -53,6 +54,7 @@ async def stage(station: "Station") -> None:
     vcfg = station.cfg.get("vehicle", {})
     intents = station.bus.subscribe("intent")
     await _connect(station, link, float(vcfg.get("timeout_s", 10.0)))
+    pilot_commands.publish_modes(station, link)
     tasks = [asyncio.create_task(_telemetry(station, link), name="vehicle:telemetry"),
              asyncio.create_task(_mission_on_board(station, link), name="vehicle:mission"),
              asyncio.create_task(_texts(station, link), name="vehicle:texts"),
@@ -138,7 +140,10 @@ async def _mission_on_board(station: "Station", link: VehicleLink) -> None:
 async def _texts(station: "Station", link: VehicleLink) -> None:
     async for text in link.status_texts():
         level, _, body = text.partition(": ")
-        if level in ("WARNING", "ERROR", "CRITICAL", "ALERT", "EMERGENCY"):
+        if body.lower().startswith("geofence"):
+            station.bus.publish("alert", Alert(station.clock.now(), "geofence_breach", body, "vehicle",
+                                               severity="critical"))
+        elif level in ("WARNING", "ERROR", "CRITICAL", "ALERT", "EMERGENCY"):
             _alert(station, "vehicle_message", body)
         else:
             log.info("vehicle: %s", body)
@@ -170,14 +175,16 @@ def _target(station: "Station", args: dict, *, altitude: str) -> tuple[float, fl
     else:
         base = home.absolute_altitude_m if home else 0.0
         default = v.relative_altitude_m if altitude == "current" else 0.0
-        alt = base + float(args.get("relative_altitude_m", default))
+        alt = base + float(args.get("relative_altitude_m", args.get("altitude_m", default)))
     return lat, lon, alt
 
 
-async def execute(station: "Station", link: VehicleLink, intent: Intent) -> None:
+async def execute(station: "Station", link: VehicleLink, intent: Intent) -> str | None:
     """One pilot intent through the link; raises VehicleError with a message for the pilot."""
     a = intent.args
     n = intent.name
+    if n in pilot_commands.PILOT_COMMAND_INTENTS:
+        return await pilot_commands.execute(station, link, intent)
     if n == "arm":
         await link.arm()
     elif n == "disarm":
@@ -226,11 +233,13 @@ async def _gimbal_control(station: "Station", link: VehicleLink) -> None:
 
 async def _run_intent(station: "Station", link: VehicleLink, intent: Intent) -> None:
     try:
-        await execute(station, link, intent)
+        said = await execute(station, link, intent)
         log.info("intent %s done (%s)", intent.name, intent.origin)
+        pilot_commands.record(station, intent, True, said or f"{intent.name.replace('_', ' ')}: done")
     except (VehicleError, KeyError, TypeError, ValueError) as e:
         what = f"missing argument {e}" if isinstance(e, KeyError) else str(e)
         _alert(station, "command_failed", f"{intent.name} failed: {what}")
+        pilot_commands.record(station, intent, False, f"{intent.name} failed: {what}")
         if isinstance(e, NotConnected):
             station.resources["gimbal_controlled"] = False
 
@@ -238,13 +247,15 @@ async def _run_intent(station: "Station", link: VehicleLink, intent: Intent) -> 
 # Intents run in order within a lane (a `hold` then `land` must not land first and then hold), and
 # the lanes run side by side, so a slow gimbal or camera command never delays a flight command.
 LANES = {"gimbal": "gimbal", "point_at": "gimbal", "follow": "gimbal",
-         "photo": "camera", "video_start": "camera", "video_stop": "camera"}
+         "photo": "camera", "video_start": "camera", "video_stop": "camera", **pilot_commands.LANES}
 
 
 async def _lane_worker(station: "Station", link: VehicleLink, queue: asyncio.Queue, lane: str) -> None:
+    if lane == "manual":
+        return await pilot_commands.manual_lane(station, link, queue, lambda i: _run_intent(station, link, i))
     while True:
         intent = await queue.get()
-        if lane != "camera":
+        if lane != "camera" and intent.name not in pilot_commands.NOT_A_TAKEOVER:
             # the pilot has taken over: a running script stops commanding for good; a script command
             # already on its way finishes first, so the pilot's command is the last word
             pilot_took_control(station, f"{intent.name} from {intent.origin or 'the pilot'}")
@@ -254,7 +265,8 @@ async def _lane_worker(station: "Station", link: VehicleLink, queue: asyncio.Que
 
 
 async def _execute_intents(station: "Station", link: VehicleLink, intents) -> None:
-    lanes: dict[str, asyncio.Queue] = {name: asyncio.Queue() for name in ("flight", "gimbal", "camera")}
+    lanes: dict[str, asyncio.Queue] = {name: asyncio.Queue() for name in ("flight", "gimbal", "camera", "manual",
+                                                                          "params")}
     workers = [asyncio.create_task(_lane_worker(station, link, q, name), name=f"vehicle:intents:{name}")
                for name, q in lanes.items()]
     workers.append(asyncio.create_task(_follow_loop(station, link), name="vehicle:follow"))

@@ -24,6 +24,7 @@ import time
 from collections import deque
 
 from fusion.types import PostureEstimate, StationState
+from gcs.stages.pilot_commands import board as vehicle_board
 from ui.model import camera_from_vehicle, drone_pose_en, geo_to_en, people_rows, plan_geometry, watches_online
 from ui.map import MapLayer
 from ui.roles import ControlLease, ExposureError, Presence, role_secrets
@@ -189,6 +190,7 @@ async def web_stage(station) -> None:
         station.stop()
         return
     station.resources["web"] = {"pilot": views[0], "supervisor": views[1]}
+    views[0].vehicle_board = vehicle_board(station)
     builder = ViewStateBuilder(hfov_deg=float(station.cfg.get("video", {}).get("hfov_deg", 70.0)))
     postures = station.bus.subscribe("posture")
     frames = station.bus.subscribe("frame", policy="latest")
