@@ -146,7 +146,7 @@ class WebView:
         # a supervisor view without a pilot view beside it (review, watch floor) has no control to show
         self.shows_control = role == "pilot" or control is not None
         self.following: str | None = None  # the person the last follow intent sent is following
-        self.vehicle_board = None  # ui.vehicle_board.VehicleBoard, set by the station that wires this view
+        self.vehicle_board = None  # gcs.vehicle_board.VehicleBoard, set by the station that wires this view
         self.encoder = encoder or FrameEncoder()
         self.title = title
         self.scene_period_s = 1.0 / scene_hz if scene_hz > 0 else Page.SCENE_PERIOD_S

@@ -1,0 +1,245 @@
+"""The pilot page's Vehicle tab in real headless chromium against the simulated PX4 vehicle over
+MAVSDK/UDP: each control's click, the MAVLink the vehicle received (its own state and command log),
+the page's feedback; bad input (an unknown mode, a `.params` line that does not parse, a fence that
+does not close) changes nothing and says why; a pilot page without control and the supervisor's
+page cannot command. Screenshots in artifacts/.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pytest
+
+import ui_synthetic as syn
+from _vehicle_harness import FAST, wait_until
+from drivers.mavsdk_vehicle import MavsdkVehicle
+from drivers.sim.vehicle import SimVehicle, enu_to_geo
+from drivers.vehicle import MissionPlan
+from fusion.types import Intent
+from gcs.bootstrap import bootstrap
+from gcs.config import load_config
+from gcs.lab.benchmarks import _browser as B
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not B.chromium_available(), reason="needs Debian chromium (make sysdeps)")]
+
+ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
+DO_SET_MODE, DO_CHANGE_SPEED, DO_REPOSITION = 176, 178, 192
+
+
+@pytest.fixture(scope="module")
+def running():
+    sim = SimVehicle("udpin://127.0.0.1:0", params=FAST).start()
+    cfg = load_config(None, ["web.port=0", "web.supervisor_port=0"])
+    link = MavsdkVehicle(f"udpout://127.0.0.1:{sim.port}")
+    st = syn.StationThread(bootstrap(cfg, vehicle=link, sim=sim, web=True)).start()
+    wait_until(lambda: st.station.state.vehicle.connected and st.station.state.vehicle.home is not None,
+               "the station connected to the vehicle", 30.0)
+    yield st
+    st.stop()
+    sim.stop()
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    ARTIFACTS.mkdir(exist_ok=True)
+    with B.browser(viewport=(1280, 900)) as c:
+        yield c
+
+
+def sim_of(running) -> SimVehicle:
+    return running.station.resources["sim_vehicle"]
+
+
+def vehicle_tab(running, ctx):
+    page = B.open_page(ctx, running.station.resources["web"]["pilot"].url)
+    B.take_control(page)
+    page.get_by_role("tab", name="Vehicle").click()
+    return page
+
+
+def feedback(page, text: str, ok: bool = True, timeout_ms: int = 15_000) -> str:
+    loc = page.locator(f"[data-aerotag=vehicle-result][data-ok='{int(ok)}']", has_text=text).first
+    loc.wait_for(timeout=timeout_ms)
+    return loc.inner_text()
+
+
+def server_page(running, page_index: int = -1):
+    """The station's side of an open pilot page: what a forged websocket click would reach."""
+    return list(running.station.resources["web"]["pilot"].pages.values())[page_index]
+
+
+def commands(sim, cmd: int) -> list:
+    return [c for c in list(sim.commands_seen) if c[0] == cmd]
+
+
+def test_mode_selector_lists_px4_modes_and_switches_with_confirmation(running, ctx):
+    sim = sim_of(running)
+    page = vehicle_tab(running, ctx)
+    page.get_by_label("Mode (PX4)").click()
+    options = page.get_by_role("option").all_inner_texts()
+    assert {"POSCTL", "ALTCTL", "MISSION", "HOLD", "RTL"} <= set(options) and "LOITER" not in options
+    page.get_by_role("option", name="POSCTL", exact=True).click()
+    n0 = len(commands(sim, DO_SET_MODE))
+    page.get_by_role("button", name="Set mode", exact=True).click()
+    page.get_by_text("Confirm: Mode POSCTL").wait_for()
+    page.wait_for_timeout(300)
+    assert len(commands(sim, DO_SET_MODE)) == n0  # nothing sent before confirming
+    page.get_by_role("button", name="Yes, mode posctl", exact=True).click()
+    wait_until(lambda: sim.flight_mode == "POSCTL", "the vehicle in POSCTL")
+    assert commands(sim, DO_SET_MODE)[-1][2] == 1.0
+    feedback(page, "flight mode POSCTL: accepted by the vehicle")
+    page.screenshot(path=str(ARTIFACTS / "browser_vehicle_tab.png"))
+    # Hold is a safe mode: one click
+    page.get_by_label("Mode (PX4)").click()
+    page.get_by_role("option", name="HOLD", exact=True).click()
+    page.get_by_role("button", name="Set mode", exact=True).click()
+    wait_until(lambda: sim.flight_mode == "HOLD", "the vehicle in HOLD")
+    page.close()
+
+
+def test_unknown_mode_is_refused_with_the_known_names_and_changes_nothing(running, ctx):
+    sim = sim_of(running)
+    page = vehicle_tab(running, ctx)
+    mode, n0 = sim.flight_mode, len(commands(sim, DO_SET_MODE))
+    server_page(running).vehicle_panel.send("set_mode", mode="LOITER")  # what a forged click sends
+    text = feedback(page, "unknown PX4 flight mode 'LOITER'", ok=False)
+    assert "POSCTL" in text
+    assert sim.flight_mode == mode and len(commands(sim, DO_SET_MODE)) == n0
+    page.close()
+
+
+def test_parameters_read_search_edit_import_export(running, ctx):
+    sim = sim_of(running)
+    page = vehicle_tab(running, ctx)
+    page.get_by_role("button", name="Parameters").click()  # the folder
+    page.get_by_role("button", name="Read parameters", exact=True).click()
+    feedback(page, f"{len(sim.params)} parameters read")
+    table = page.locator("[data-aerotag=params]")
+    table.locator("[data-param=MPC_XY_CRUISE]").wait_for()
+    page.get_by_label("Search").fill("gf_")
+    page.locator("[data-aerotag=params] [data-param=MPC_XY_CRUISE]").wait_for(state="detached")
+    assert set(table.locator("tr").evaluate_all("rs => rs.map(r => r.dataset.param)")) == \
+        {"GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"}
+    # edit with confirmation
+    page.get_by_label("Name").fill("GF_ACTION")
+    page.get_by_label("Value").fill("3")
+    page.get_by_role("button", name="Set parameter", exact=True).click()
+    page.get_by_text("Set GF_ACTION from 2 to 3?").wait_for()
+    page.get_by_role("button", name="Yes, set gf_action", exact=True).click()
+    feedback(page, "GF_ACTION = 3")
+    assert sim.params["GF_ACTION"][0] == 3
+    # a file with one line that does not parse: a clear message, nothing changed
+    before = {k: v[0] for k, v in sim.params.items()}
+    box = page.get_by_label("Import .params")
+    box.fill("MPC_XY_CRUISE,4\nMPC_Z_VEL_MAX_UP three\nGF_ACTION,1\n")
+    page.get_by_role("button", name="Import", exact=True).click()
+    page.get_by_role("button", name="Yes, import parameters", exact=True).click()
+    feedback(page, "line 2: expected 'NAME,VALUE'", ok=False)
+    assert {k: v[0] for k, v in sim.params.items()} == before
+    # a good one (QGroundControl's format)
+    box.fill("# Vehicle-Id Component-Id Name Value Type\n1\t1\tMPC_XY_CRUISE\t4.5\t9\n1\t1\tGF_ACTION\t5\t6\n")
+    page.get_by_role("button", name="Import", exact=True).click()
+    page.get_by_role("button", name="Yes, import parameters", exact=True).click()
+    feedback(page, "2 parameters imported")
+    assert sim.params["MPC_XY_CRUISE"][0] == pytest.approx(4.5) and sim.params["GF_ACTION"][0] == 5
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Export .params", exact=True).click()
+    text = Path(dl.value.path()).read_text()
+    assert "1\t1\tGF_ACTION\t5\t6" in text and "MPC_XY_CRUISE\t4.5" in text
+    page.close()
+
+
+def _plan_with_fence(polygon) -> MissionPlan:
+    return MissionPlan(items=(), extra={"geoFence": {"version": 2, "circles": [],
+                                                     "polygons": [{"inclusion": True, "polygon": polygon}]}})
+
+
+def test_geofence_that_does_not_close_is_not_uploaded_and_a_good_one_is(running, ctx):
+    sim, st = sim_of(running), running.station
+    page = vehicle_tab(running, ctx)
+    h = sim.home
+    st.resources["mission_plan"] = _plan_with_fence([[h.latitude_deg, h.longitude_deg],
+                                                     [h.latitude_deg + 0.001, h.longitude_deg]])
+    page.get_by_role("button", name="Upload plan's geofence", exact=True).click()
+    page.get_by_role("button", name="Yes, upload geofence", exact=True).click()
+    feedback(page, "inclusion polygon 1 does not close", ok=False)
+    assert sim.fence.items[1] == []
+    corners = [enu_to_geo(h, e, n, 0) for e, n in ((-30, -30), (30, -30), (30, 30), (-30, 30))]
+    st.resources["mission_plan"] = _plan_with_fence([[c.latitude_deg, c.longitude_deg] for c in corners])
+    page.get_by_role("button", name="Upload plan's geofence", exact=True).click()
+    page.get_by_role("button", name="Yes, upload geofence", exact=True).click()
+    feedback(page, "geofence uploaded: 1 polygon(s)")
+    assert len(sim.fence.items[1]) == 4 and sim.fence.items[1][0].command == 5001
+    page.close()
+
+
+def test_camera_buttons_reach_the_camera(running, ctx):
+    sim = sim_of(running)
+    page = vehicle_tab(running, ctx)
+    shots = sim.image_index
+    page.get_by_role("button", name="Take photo", exact=True).click()
+    wait_until(lambda: sim.image_index == shots + 1, "a photo")
+    page.get_by_role("button", name="Start video", exact=True).click()
+    wait_until(lambda: sim.recording_since is not None, "video recording")
+    page.get_by_role("button", name="Stop video", exact=True).click()
+    wait_until(lambda: sim.recording_since is None, "video stopped")
+    feedback(page, "video stop: done")
+    page.close()
+
+
+def test_altitude_speed_goto_roi_and_waypoint_in_flight(running, ctx):
+    sim, st = sim_of(running), running.station
+    page = vehicle_tab(running, ctx)
+    panel = server_page(running).vehicle_panel
+    panel.send("arm")
+    panel.send("takeoff", altitude_m=4.0)
+    wait_until(lambda: sim.u > 3.6 and sim.flight_mode == "HOLD", "hovering at 4 m", 30.0)
+    page.get_by_label("Altitude (m)").fill("8")
+    page.get_by_role("button", name="Change altitude", exact=True).click()
+    page.get_by_text("Climb or descend to 8.0 m above home here?").wait_for()
+    page.get_by_role("button", name="Yes, change altitude", exact=True).click()
+    wait_until(lambda: abs(sim.u - 8.0) < 0.5, "8 m", 30.0)
+    page.get_by_label("Speed (m/s)").fill("3")
+    page.get_by_role("button", name="Set speed", exact=True).click()
+    wait_until(lambda: sim.speed_m_s == pytest.approx(3.0), "3 m/s")
+    assert commands(sim, DO_CHANGE_SPEED)
+    # what the map's clicks send (docs/webview.md): goto with a relative altitude, roi, add_waypoint
+    target = enu_to_geo(sim.home, 10.0, 5.0, 0.0)
+    panel.send("goto", latitude_deg=target.latitude_deg, longitude_deg=target.longitude_deg, altitude_m=6.0)
+    wait_until(lambda: abs(sim.e - 10) < 1.6 and abs(sim.n - 5) < 1.6 and abs(sim.u - 6) < 0.5, "at the goto", 30.0)
+    panel.send("roi", latitude_deg=sim.home.latitude_deg, longitude_deg=sim.home.longitude_deg, altitude_m=0.0)
+    wait_until(lambda: sim.roi is not None and abs(sim.roi[0]) < 0.5 and abs(sim.roi[2]) < 0.5, "the ROI at home")
+    panel.send("add_waypoint", latitude_deg=target.latitude_deg, longitude_deg=target.longitude_deg, altitude_m=12.0)
+    wait_until(lambda: len(sim.mission) == 2, "a mission of take-off + the new waypoint")
+    assert sim.mission[1].command == 16 and sim.mission[1].z == pytest.approx(12.0)
+    feedback(page, "waypoint 2 added")
+    panel.send("land")
+    wait_until(lambda: sim.landed and not sim.armed, "landed", 40.0)
+    page.close()
+
+
+def test_pilot_without_control_and_supervisor_cannot_command(running, ctx, caplog):
+    sim, st = sim_of(running), running.station
+    holder = vehicle_tab(running, ctx)
+    second = B.open_page(ctx, st.resources["web"]["pilot"].url)
+    second.locator("[data-aerotag=control]", has_text="read-only").wait_for(timeout=20_000)
+    second.get_by_role("tab", name="Vehicle").click()
+    for name in ("Set mode", "Change altitude", "Set speed", "Take photo", "Upload plan's geofence"):
+        assert second.get_by_role("button", name=name, exact=True).is_disabled(), name
+    n0, mode = len(sim.commands_seen), sim.flight_mode
+    with caplog.at_level(logging.WARNING, logger="ui.control"):
+        server_page(running).vehicle_panel.send("set_mode", mode="POSCTL")  # a forged click
+        second.get_by_text("this page is not in control").first.wait_for(timeout=10_000)
+    assert any("REFUSED set_mode" in r.getMessage() for r in caplog.records)
+    second.wait_for_timeout(500)
+    assert sim.flight_mode == mode and not [c for c in sim.commands_seen[n0:] if c[0] == DO_SET_MODE]
+    sup = B.open_page(ctx, st.resources["web"]["supervisor"].url)
+    assert sup.get_by_role("tab", name="Vehicle").count() == 0
+    assert sup.get_by_role("button", name="Set mode", exact=True).count() == 0
+    view = st.resources["web"]["supervisor"]
+    assert not view.submit(next(iter(view.pages.values())), Intent("set_mode", {"mode": "POSCTL"}))
+    sup.close()
+    second.close()
+    holder.close()
