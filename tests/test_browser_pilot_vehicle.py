@@ -54,7 +54,11 @@ def sim_of(running) -> SimVehicle:
 
 def vehicle_tab(running, ctx):
     page = B.open_page(ctx, running.station.resources["web"]["pilot"].url)
-    B.take_control(page)
+    try:
+        B.take_control(page, timeout_ms=90_000)
+    except Exception:
+        page.screenshot(path=str(ARTIFACTS / "browser_vehicle_failed.png"))
+        raise
     page.get_by_role("tab", name="Vehicle").click()
     return page
 
@@ -63,6 +67,18 @@ def feedback(page, text: str, ok: bool = True, timeout_ms: int = 15_000) -> str:
     loc = page.locator(f"[data-aerotag=vehicle-result][data-ok='{int(ok)}']", has_text=text).first
     loc.wait_for(timeout=timeout_ms)
     return loc.inner_text()
+
+
+def field(page, label: str):
+    """A text/number input by its label (viser's labels name no input of theirs for the accessibility tree)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/following::*[self::input or self::textarea][1]")
+
+
+def confirm(page, title: str, yes: str) -> None:
+    """Answer a confirmation dialog and wait until it has gone (its overlay would take the next click)."""
+    page.get_by_text(f"Confirm: {title}").wait_for()
+    page.get_by_role("button", name=yes, exact=True).click()
+    page.get_by_text(f"Confirm: {title}").wait_for(state="hidden")
 
 
 def server_page(running, page_index: int = -1):
@@ -86,7 +102,7 @@ def test_mode_selector_lists_px4_modes_and_switches_with_confirmation(running, c
     page.get_by_text("Confirm: Mode POSCTL").wait_for()
     page.wait_for_timeout(300)
     assert len(commands(sim, DO_SET_MODE)) == n0  # nothing sent before confirming
-    page.get_by_role("button", name="Yes, mode posctl", exact=True).click()
+    confirm(page, "Mode POSCTL", "Yes, mode posctl")
     wait_until(lambda: sim.flight_mode == "POSCTL", "the vehicle in POSCTL")
     assert commands(sim, DO_SET_MODE)[-1][2] == 1.0
     feedback(page, "flight mode POSCTL: accepted by the vehicle")
@@ -113,35 +129,34 @@ def test_unknown_mode_is_refused_with_the_known_names_and_changes_nothing(runnin
 def test_parameters_read_search_edit_import_export(running, ctx):
     sim = sim_of(running)
     page = vehicle_tab(running, ctx)
-    page.get_by_role("button", name="Parameters").click()  # the folder
     page.get_by_role("button", name="Read parameters", exact=True).click()
     feedback(page, f"{len(sim.params)} parameters read")
     table = page.locator("[data-aerotag=params]")
     table.locator("[data-param=MPC_XY_CRUISE]").wait_for()
-    page.get_by_label("Search").fill("gf_")
+    field(page, "Search").fill("gf_")
     page.locator("[data-aerotag=params] [data-param=MPC_XY_CRUISE]").wait_for(state="detached")
     assert set(table.locator("tr").evaluate_all("rs => rs.map(r => r.dataset.param)")) == \
         {"GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"}
     # edit with confirmation
-    page.get_by_label("Name").fill("GF_ACTION")
-    page.get_by_label("Value").fill("3")
+    field(page, "Name").fill("GF_ACTION")
+    field(page, "Value").fill("3")
     page.get_by_role("button", name="Set parameter", exact=True).click()
     page.get_by_text("Set GF_ACTION from 2 to 3?").wait_for()
-    page.get_by_role("button", name="Yes, set gf_action", exact=True).click()
+    confirm(page, "Set GF_ACTION", "Yes, set gf_action")
     feedback(page, "GF_ACTION = 3")
     assert sim.params["GF_ACTION"][0] == 3
     # a file with one line that does not parse: a clear message, nothing changed
     before = {k: v[0] for k, v in sim.params.items()}
-    box = page.get_by_label("Import .params")
+    box = field(page, "Import .params")
     box.fill("MPC_XY_CRUISE,4\nMPC_Z_VEL_MAX_UP three\nGF_ACTION,1\n")
     page.get_by_role("button", name="Import", exact=True).click()
-    page.get_by_role("button", name="Yes, import parameters", exact=True).click()
+    confirm(page, "Import parameters", "Yes, import parameters")
     feedback(page, "line 2: expected 'NAME,VALUE'", ok=False)
     assert {k: v[0] for k, v in sim.params.items()} == before
     # a good one (QGroundControl's format)
     box.fill("# Vehicle-Id Component-Id Name Value Type\n1\t1\tMPC_XY_CRUISE\t4.5\t9\n1\t1\tGF_ACTION\t5\t6\n")
     page.get_by_role("button", name="Import", exact=True).click()
-    page.get_by_role("button", name="Yes, import parameters", exact=True).click()
+    confirm(page, "Import parameters", "Yes, import parameters")
     feedback(page, "2 parameters imported")
     assert sim.params["MPC_XY_CRUISE"][0] == pytest.approx(4.5) and sim.params["GF_ACTION"][0] == 5
     with page.expect_download() as dl:
@@ -163,13 +178,13 @@ def test_geofence_that_does_not_close_is_not_uploaded_and_a_good_one_is(running,
     st.resources["mission_plan"] = _plan_with_fence([[h.latitude_deg, h.longitude_deg],
                                                      [h.latitude_deg + 0.001, h.longitude_deg]])
     page.get_by_role("button", name="Upload plan's geofence", exact=True).click()
-    page.get_by_role("button", name="Yes, upload geofence", exact=True).click()
+    confirm(page, "Upload geofence", "Yes, upload geofence")
     feedback(page, "inclusion polygon 1 does not close", ok=False)
     assert sim.fence.items[1] == []
     corners = [enu_to_geo(h, e, n, 0) for e, n in ((-30, -30), (30, -30), (30, 30), (-30, 30))]
     st.resources["mission_plan"] = _plan_with_fence([[c.latitude_deg, c.longitude_deg] for c in corners])
     page.get_by_role("button", name="Upload plan's geofence", exact=True).click()
-    page.get_by_role("button", name="Yes, upload geofence", exact=True).click()
+    confirm(page, "Upload geofence", "Yes, upload geofence")
     feedback(page, "geofence uploaded: 1 polygon(s)")
     assert len(sim.fence.items[1]) == 4 and sim.fence.items[1][0].command == 5001
     page.close()
@@ -196,12 +211,12 @@ def test_altitude_speed_goto_roi_and_waypoint_in_flight(running, ctx):
     panel.send("arm")
     panel.send("takeoff", altitude_m=4.0)
     wait_until(lambda: sim.u > 3.6 and sim.flight_mode == "HOLD", "hovering at 4 m", 30.0)
-    page.get_by_label("Altitude (m)").fill("8")
+    field(page, "Altitude (m)").fill("8")
     page.get_by_role("button", name="Change altitude", exact=True).click()
     page.get_by_text("Climb or descend to 8.0 m above home here?").wait_for()
-    page.get_by_role("button", name="Yes, change altitude", exact=True).click()
+    confirm(page, "Change altitude", "Yes, change altitude")
     wait_until(lambda: abs(sim.u - 8.0) < 0.5, "8 m", 30.0)
-    page.get_by_label("Speed (m/s)").fill("3")
+    field(page, "Speed (m/s)").fill("3")
     page.get_by_role("button", name="Set speed", exact=True).click()
     wait_until(lambda: sim.speed_m_s == pytest.approx(3.0), "3 m/s")
     assert commands(sim, DO_CHANGE_SPEED)

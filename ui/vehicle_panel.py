@@ -51,7 +51,7 @@ class VehiclePanel:
                 "Upload geofence", "Upload the plan's geofence and rally points? The vehicle enforces them "
                 "from now on (GF_ACTION).", "fence_upload"))
             self._button("fence_download", "Download geofence", lambda: self.send("fence_download"))
-        with gui.add_folder("Parameters", expand_by_default=False):
+        with gui.add_folder("Parameters"):
             self._button("params_refresh", "Read parameters", lambda: self.send("params_refresh"))
             self.search = gui.add_text("Search", initial_value="")
             self.search.on_update(lambda _e: self._show_params())
