@@ -202,3 +202,58 @@ def test_manual_control_flies_the_vehicle_and_released_sticks_hold(v):
     with pytest.raises(VehicleError, match="out of range"):
         v.run(v.link.manual_control(2.0, 0, 0.5, 0))
     v.run(v.link.land())
+
+
+# ---------------------------------------------------------------- through the station's drone-link stage
+
+@pytest.fixture(scope="module")
+def station():
+    from test_vehicle_station import Running
+    r = Running()
+    yield r
+    r.close()
+
+
+def test_station_sticks_fly_and_the_dead_man_holds_when_they_stop(station):
+    r = station
+    r.sim.reset()
+    r.intent("arm")
+    r.intent("takeoff", altitude_m=4.0)
+    wait_until(lambda: r.sim.u > 3.6 and r.sim.flight_mode == "HOLD", "hovering")
+    n0 = r.sim.sticks.count
+    for _ in range(30):  # 1.5 s of right stick at 20 Hz, as the page sends them
+        r.intent("manual_control", x=0.0, y=1.0, z=0.5, r=0.0)
+        time.sleep(0.05)
+    wait_until(lambda: r.sim.sticks.count - n0 >= 20, "the sticks at the vehicle")
+    assert r.sim.flight_mode == "POSCTL" and r.sim.e > 4.0  # heading north: right is east
+    # the page stops sending (closed, crashed, hidden without saying so): the station holds
+    wait_until(lambda: r.sim.flight_mode == "HOLD", "Hold after the sticks stopped", 5.0)
+    board = r.station.resources["vehicle_board"]
+    assert any(x.intent == "manual_stop" and x.ok for x in board.results())
+    r.intent("land")
+    wait_until(lambda: r.sim.landed, "landed", 30.0)
+
+
+def test_station_uploads_the_plans_fence_and_alerts_on_a_breach(station):
+    r = station
+    r.sim.reset()
+    home = r.sim.home
+    bad = {"geoFence": {"polygons": [{"inclusion": True, "polygon": [[home.latitude_deg, home.longitude_deg]] * 3}]}}
+    r.intent("fence_upload", plan=bad)
+    wait_until(lambda: "command_failed" in r.kinds(), "the refusal")
+    assert "does not close" in [a for a in r.alerts if a.kind == "command_failed"][-1].message
+    assert r.sim.fence.items[1] == []
+    good = {"geoFence": {"polygons": [{"inclusion": True, "polygon": [list(p) for p in square(10.0, home=home)]}]}}
+    r.intent("fence_upload", plan=good)
+    wait_until(lambda: len(r.sim.fence.items[1]) == 4, "the fence on board")
+    r.intent("arm")
+    r.intent("takeoff", altitude_m=4.0)
+    wait_until(lambda: r.sim.u > 3.6 and r.sim.flight_mode == "HOLD", "hovering")
+    out = enu_to_geo(home, 25.0, 0.0, 4.0)
+    r.intent("goto", latitude_deg=out.latitude_deg, longitude_deg=out.longitude_deg, altitude_m=4.0)
+    wait_until(lambda: "geofence_breach" in r.kinds(), "the geofence_breach alert", 20.0, show=r.kinds)
+    a = [a for a in r.alerts if a.kind == "geofence_breach"][-1]
+    assert a.severity == "critical" and "outside the inclusion fence" in a.message
+    r.intent("fence_upload", plan={})
+    r.intent("land")
+    wait_until(lambda: r.sim.landed, "landed", 30.0)
