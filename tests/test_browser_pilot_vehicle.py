@@ -59,6 +59,9 @@ def vehicle_tab(running, ctx):
     except Exception:
         page.screenshot(path=str(ARTIFACTS / "browser_vehicle_failed.png"))
         raise
+    leftover = page.get_by_role("button", name="Yes, take control", exact=True)
+    if leftover.count() and leftover.is_visible():  # the confirmation came after the helper stopped waiting
+        leftover.click()
     page.get_by_role("tab", name="Vehicle").click()
     return page
 
@@ -72,6 +75,13 @@ def feedback(page, text: str, ok: bool = True, timeout_ms: int = 15_000) -> str:
 def field(page, label: str):
     """A text/number input by its label (viser's labels name no input of theirs for the accessibility tree)."""
     return page.locator(f"xpath=//label[normalize-space()='{label}']/following::*[self::input or self::textarea][1]")
+
+
+def typed(running, page, label: str, text: str, attr: str) -> None:
+    """Type into a field and wait until the station has it (viser sends the value after the keystrokes)."""
+    field(page, label).fill(text)
+    panel = server_page(running).vehicle_panel
+    wait_until(lambda: str(getattr(panel, attr).value) == text, f"the station to have {label} = {text}")
 
 
 def confirm(page, title: str, yes: str) -> None:
@@ -138,8 +148,8 @@ def test_parameters_read_search_edit_import_export(running, ctx):
     assert set(table.locator("tr").evaluate_all("rs => rs.map(r => r.dataset.param)")) == \
         {"GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"}
     # edit with confirmation
-    field(page, "Name").fill("GF_ACTION")
-    field(page, "Value").fill("3")
+    typed(running, page, "Name", "GF_ACTION", "p_name")
+    typed(running, page, "Value", "3", "p_value")
     page.get_by_role("button", name="Set parameter", exact=True).click()
     page.get_by_text("Set GF_ACTION from 2 to 3?").wait_for()
     confirm(page, "Set GF_ACTION", "Yes, set gf_action")
@@ -147,14 +157,14 @@ def test_parameters_read_search_edit_import_export(running, ctx):
     assert sim.params["GF_ACTION"][0] == 3
     # a file with one line that does not parse: a clear message, nothing changed
     before = {k: v[0] for k, v in sim.params.items()}
-    box = field(page, "Import .params")
-    box.fill("MPC_XY_CRUISE,4\nMPC_Z_VEL_MAX_UP three\nGF_ACTION,1\n")
+    typed(running, page, "Import .params", "MPC_XY_CRUISE,4\nMPC_Z_VEL_MAX_UP three\nGF_ACTION,1\n", "p_file")
     page.get_by_role("button", name="Import", exact=True).click()
     confirm(page, "Import parameters", "Yes, import parameters")
     feedback(page, "line 2: expected 'NAME,VALUE'", ok=False)
     assert {k: v[0] for k, v in sim.params.items()} == before
     # a good one (QGroundControl's format)
-    box.fill("# Vehicle-Id Component-Id Name Value Type\n1\t1\tMPC_XY_CRUISE\t4.5\t9\n1\t1\tGF_ACTION\t5\t6\n")
+    typed(running, page, "Import .params",
+          "# Vehicle-Id Component-Id Name Value Type\n1\t1\tMPC_XY_CRUISE\t4.5\t9\n1\t1\tGF_ACTION\t5\t6\n", "p_file")
     page.get_by_role("button", name="Import", exact=True).click()
     confirm(page, "Import parameters", "Yes, import parameters")
     feedback(page, "2 parameters imported")
