@@ -120,4 +120,5 @@ def fence_to_plan(fence: Geofence) -> dict:
                          "circles": [{"inclusion": c.inclusion, "version": 1,
                                       "circle": {"center": [c.latitude_deg, c.longitude_deg], "radius": c.radius_m}}
                                      for c in fence.circles]},
-            "rallyPoints": {"version": 2, "points": [[r.latitude_deg, r.longitude_deg, r.altitude_m] for r in fence.rally]}}
+            "rallyPoints": {"version": 2,
+                            "points": [[r.latitude_deg, r.longitude_deg, r.altitude_m] for r in fence.rally]}}

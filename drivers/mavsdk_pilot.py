@@ -15,7 +15,7 @@ import time
 from drivers import flight_modes
 from drivers.geofence import FenceCircle, FencePolygon, Geofence, RallyPoint
 from drivers.params_file import ParamValue
-from drivers.vehicle import CommandDenied, VehicleError
+from drivers.vehicle import CommandDenied, NotConnected, VehicleError
 
 _MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                5: "IN_PROGRESS", 6: "CANCELLED"}
@@ -94,12 +94,13 @@ class PilotCommands:
 
     async def set_param_value(self, p: ParamValue) -> None:
         """Set one parameter as its type on board (an INT32 parameter set as a float would be garbage)."""
-        if p.is_int:
-            if p.value != int(p.value):
-                raise VehicleError(f"set parameter {p.name}: {p.value} is not a whole number")
-            await self._do(f"set parameter {p.name}", lambda: self._plugins["param"].set_param_int(p.name, int(p.value)))
-        else:
-            await self._do(f"set parameter {p.name}", lambda: self._plugins["param"].set_param_float(p.name, float(p.value)))
+        if p.is_int and p.value != int(p.value):
+            raise VehicleError(f"set parameter {p.name}: {p.value} is not a whole number")
+        plugin = self._plugins.get("param")
+        if plugin is None:
+            raise NotConnected(f"set parameter {p.name}: not connected to a vehicle")
+        setter, value = (plugin.set_param_int, int(p.value)) if p.is_int else (plugin.set_param_float, float(p.value))
+        await self._do(f"set parameter {p.name}", lambda: setter(p.name, value))
 
     # ---------------------------------------------------------------- geofence and rally
 
@@ -176,7 +177,8 @@ class PilotCommands:
     async def stop_manual_control(self) -> None:
         """Sticks released: centred sticks, then Hold (position and altitude kept)."""
         if "manual" in self._plugins:
-            await self._do("manual control", lambda: self._plugins["manual"].set_manual_control_input(0.0, 0.0, 0.5, 0.0))
+            await self._do("manual control",
+                           lambda: self._plugins["manual"].set_manual_control_input(0.0, 0.0, 0.5, 0.0))
         self._manual_started = False
         if self._s.get("flight_mode") in ("POSCTL", "ALTCTL", "MANUAL"):
             await self.hold()

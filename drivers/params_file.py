@@ -48,7 +48,8 @@ def parse_params(text: str) -> list[ParamValue]:
             try:
                 is_int = int(ptype) in _INT_TYPES
             except ValueError:
-                raise ParamsFileError(f"line {lineno}: type '{ptype}' is not a MAV_PARAM_TYPE number: {raw!r}") from None
+                raise ParamsFileError(f"line {lineno}: type '{ptype}' is not a MAV_PARAM_TYPE number: "
+                                      f"{raw!r}") from None
         elif len(cols) == 2:  # Mission Planner
             name, value = cols
             is_int = None
@@ -91,7 +92,8 @@ def format_qgc(params: Mapping[str, ParamValue], *, system_id: int = 1, componen
     for name in sorted(params):
         p = params[name]
         value = str(int(p.value)) if p.is_int else f"{p.value:.18f}"
-        lines.append(f"{system_id}\t{component_id}\t{name}\t{value}\t{PARAM_TYPE_INT32 if p.is_int else PARAM_TYPE_REAL32}")
+        ptype = PARAM_TYPE_INT32 if p.is_int else PARAM_TYPE_REAL32
+        lines.append(f"{system_id}\t{component_id}\t{name}\t{value}\t{ptype}")
     return "\n".join(lines) + "\n"
 
 

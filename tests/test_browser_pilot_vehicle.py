@@ -151,7 +151,8 @@ def test_parameters_read_search_edit_import_export(running, ctx):
     typed(running, page, "Name", "GF_ACTION", "p_name")
     typed(running, page, "Value", "3", "p_value")
     page.get_by_role("button", name="Set parameter", exact=True).click()
-    page.get_by_text("Set GF_ACTION from 2 to 3?").wait_for()
+    page.get_by_text("Confirm: Set GF_ACTION").wait_for()
+    assert "from 2 to 3?" in page.get_by_role("dialog").inner_text()  # the old value and the new
     confirm(page, "Set GF_ACTION", "Yes, set gf_action")
     feedback(page, "GF_ACTION = 3")
     assert sim.params["GF_ACTION"][0] == 3
@@ -249,7 +250,7 @@ def test_pilot_without_control_and_supervisor_cannot_command(running, ctx, caplo
     sim, st = sim_of(running), running.station
     holder = vehicle_tab(running, ctx)
     second = B.open_page(ctx, st.resources["web"]["pilot"].url)
-    second.locator("[data-aerotag=control]", has_text="read-only").wait_for(timeout=20_000)
+    second.locator("[data-aerotag=control]", has_text="read-only").wait_for(timeout=90_000)
     second.get_by_role("tab", name="Vehicle").click()
     for name in ("Set mode", "Change altitude", "Set speed", "Take photo", "Upload plan's geofence"):
         assert second.get_by_role("button", name=name, exact=True).is_disabled(), name

@@ -112,7 +112,8 @@ def test_mavproxy_reads_telemetry_changes_modes_arms_takes_off_and_flies_a_missi
     wp = enu_to_geo(home, 0.0, 20.0, 6.0)
     plan = tmp_path / "square.txt"  # QGC WPL 110, what MAVProxy's `wp load` reads
     plan.write_text("QGC WPL 110\n"
-                    f"0\t1\t0\t16\t0\t0\t0\t0\t{home.latitude_deg}\t{home.longitude_deg}\t{home.absolute_altitude_m}\t1\n"
+                    f"0\t1\t0\t16\t0\t0\t0\t0\t{home.latitude_deg}\t{home.longitude_deg}\t"
+                    f"{home.absolute_altitude_m}\t1\n"
                     "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t6\t1\n"
                     f"2\t0\t3\t16\t0\t0\t0\t0\t{wp.latitude_deg:.7f}\t{wp.longitude_deg:.7f}\t6\t1\n"
                     "3\t0\t3\t20\t0\t0\t0\t0\t0\t0\t0\t1\n")

@@ -4,7 +4,8 @@ Like ui.controls, nothing here touches the vehicle: each action becomes an Inten
 (the web view checks control before publishing it). What a pilot might regret (a mode change other
 than the safe ones, an altitude change, a parameter edit, an import, a geofence upload) asks first;
 Hold/RTL/Land as modes, speed, camera and reading parameters act on one click. The tab shows the
-outcome of this page's commands (the board the station gives: gcs/vehicle_board.py) and the vehicle's parameters as last read.
+outcome of this page's commands (the board the station gives: gcs/vehicle_board.py) and the
+vehicle's parameters as last read.
 """
 from __future__ import annotations
 
@@ -115,7 +116,8 @@ class VehiclePanel:
             self._notify("Parameter not set", f"the vehicle has no parameter '{name}'.")
             return
         was = f" from {old.value:g}" if old is not None else ""
-        self.ask(f"Set {name}", f"Set **{html.escape(name)}**{was} to **{value:g}**?", "param_set", name=name, value=value)
+        self.ask(f"Set {name}", f"Set **{html.escape(name)}**{was} to **{value:g}**?", "param_set",
+                 name=name, value=value)
 
     def _import_clicked(self) -> None:
         text = str(self.p_file.value)
@@ -170,7 +172,8 @@ class VehiclePanel:
         body = "".join(f"<tr data-param='{html.escape(p.name)}'><td>{html.escape(p.name)}</td>"
                        f"<td style='text-align:right'>{int(p.value) if p.is_int else f'{p.value:g}'}</td></tr>"
                        for p in hits[:MAX_PARAM_ROWS])
-        more = f"<div>… {len(hits) - MAX_PARAM_ROWS} more: narrow the search</div>" if len(hits) > MAX_PARAM_ROWS else ""
+        more = (f"<div>… {len(hits) - MAX_PARAM_ROWS} more: narrow the search</div>"
+                if len(hits) > MAX_PARAM_ROWS else "")
         none = "<div>no parameters read yet</div>" if not self._params else ""
         self.table.content = (f"<div style='font-size:12px'>{none}<table data-aerotag='params'>{body}</table>"
                               f"{more}</div>")

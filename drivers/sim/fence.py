@@ -58,7 +58,8 @@ class FenceStore:
         if max_ver_m > 0 and u > max_ver_m:
             return f"{u:.0f} m up, more than GF_MAX_VER_DIST {max_ver_m:.0f} m"
         polys, circles = self.shapes(to_enu)
-        inclusions = [(p, True) for inc, p in polys if inc] + [((ce, cn, r), False) for inc, ce, cn, r in circles if inc]
+        inclusions = ([(p, True) for inc, p in polys if inc]
+                      + [((ce, cn, r), False) for inc, ce, cn, r in circles if inc])
         if inclusions and not any(_inside(s, e, n) if poly else math.hypot(e - s[0], n - s[1]) <= s[2]
                                   for s, poly in inclusions):
             return "outside the inclusion fence"
