@@ -54,6 +54,7 @@ def sim_of(running) -> SimVehicle:
 
 def vehicle_tab(running, ctx):
     page = B.open_page(ctx, running.station.resources["web"]["pilot"].url)
+    page.set_default_timeout(60_000)  # two shared cores: chromium, MAVSDK and the sim under others' load
     try:
         B.take_control(page, timeout_ms=90_000)
     except Exception:

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         lat: dict[str, list[float]] = {b: [] for b, _ in BUTTONS}
         with B.browser(viewport=(1280, 900)) as ctx:
             page = ctx.new_page()
+            page.set_default_timeout(90_000)
             page.add_init_script(CLICK_PROBE_JS)
             page.goto(holder["station"].resources["web"]["pilot"].url)
             page.wait_for_selector("text=Select person", timeout=90_000)
