@@ -221,11 +221,13 @@ def test_station_sticks_fly_and_the_dead_man_holds_when_they_stop(station):
     r.intent("takeoff", altitude_m=4.0)
     wait_until(lambda: r.sim.u > 3.6 and r.sim.flight_mode == "HOLD", "hovering")
     n0 = r.sim.sticks.count
+    modes = set()
     for _ in range(30):  # 1.5 s of right stick at 20 Hz, as the page sends them
         r.intent("manual_control", x=0.0, y=1.0, z=0.5, r=0.0)
         time.sleep(0.05)
+        modes.add(r.sim.flight_mode)
     wait_until(lambda: r.sim.sticks.count - n0 >= 20, "the sticks at the vehicle")
-    assert r.sim.flight_mode == "POSCTL" and r.sim.e > 4.0  # heading north: right is east
+    assert "POSCTL" in modes and r.sim.e > 4.0  # heading north: right is east
     # the page stops sending (closed, crashed, hidden without saying so): the station holds
     wait_until(lambda: r.sim.flight_mode == "HOLD", "Hold after the sticks stopped", 5.0)
     board = r.station.resources["vehicle_board"]
