@@ -74,12 +74,12 @@ class VehiclePanel:
 
     # ------------------------------------------------------------ sending
 
-    def send(self, name: str, **args) -> Intent:
-        intent = Intent(name, dict(args), origin=self.origin)
+    def send(self, intent_name: str, /, **args) -> Intent:
+        intent = Intent(intent_name, dict(args), origin=self.origin)
         self._emit(intent)
         return intent
 
-    def ask(self, title: str, question: str, name: str, **args) -> None:
+    def ask(self, title: str, question: str, intent: str, /, **args) -> None:
         if self._modal is not None and not self._modal.closed:
             self._modal.close()
         modal = self._modal = self.gui.add_modal(f"Confirm: {title}")
@@ -91,7 +91,7 @@ class VehiclePanel:
             @yes.on_click
             def _(_e) -> None:
                 modal.close()
-                self.send(name, **args)
+                self.send(intent, **args)
 
             @no.on_click
             def _(_e) -> None:
