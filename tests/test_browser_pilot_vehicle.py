@@ -162,7 +162,7 @@ def test_parameters_read_search_edit_import_export(running, ctx):
     typed(running, page, "Import .params", "MPC_XY_CRUISE,4\nMPC_Z_VEL_MAX_UP three\nGF_ACTION,1\n", "p_file")
     page.get_by_role("button", name="Import", exact=True).click()
     confirm(page, "Import parameters", "Yes, import parameters")
-    feedback(page, "line 2: expected 'NAME,VALUE'", ok=False)
+    feedback(page, "line 2: value 'three' of MPC_Z_VEL_MAX_UP is not a number", ok=False)
     assert {k: v[0] for k, v in sim.params.items()} == before
     # a good one (QGroundControl's format)
     typed(running, page, "Import .params",
