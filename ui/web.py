@@ -438,7 +438,7 @@ class Page:
                 self.vehicle_panel = VehiclePanel(
                     gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                     board=lambda: view.vehicle_board, notify=self._notify,
-                    download=lambda name, data: client.send_file_download(name, data))
+                    download=lambda name, data: client.send_file_download(name, data, save_immediately=True))
 
     # -------------------------------------------------------------- selection
 
