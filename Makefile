@@ -10,7 +10,7 @@ TEST_STAMP := $(VENV)/.installed-test-$(HASH)
 PYTEST_ARGS ?=
 , := ,
 
-.PHONY: demo test bench venv venv-test sysdeps data clean
+.PHONY: demo test bench venv venv-test sysdeps data peers clean
 
 # pip -q keeps the log short; each step says what it does and the last line what it installed.
 # --no-compile: Python writes the bytecode of the modules a run imports, on first import, instead of
@@ -54,11 +54,22 @@ data: venv
 demo: venv
 	$(BIN)/gcs demo
 
-test: venv-test sysdeps data
+test: venv-test sysdeps data peers
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: venv-test data
 	$(BIN)/gcs bench all
 
+# Another ground station for tests/test_vehicle_mavproxy.py: MAVProxy, beside the venv rather than in it.
+# Its wheel requires opencv-python and vtk (for map modules a headless MAVProxy never loads); in the venv
+# they would shadow our headless OpenCV, and --no-deps there would break `pip check`. The test runs it
+# with the venv's python and pymavlink, this folder on PYTHONPATH.
+PEERS := .peers/mavproxy
+$(PEERS)/bin/mavproxy.py: | $(BIN)/python
+	@echo "make: installing MAVProxy (the test's other ground station) into $(PEERS) ..."
+	@$(BIN)/pip install -q --no-compile --disable-pip-version-check --no-deps --target $(PEERS) \
+	  mavproxy==1.8.75 pyserial==3.5
+peers: $(PEERS)/bin/mavproxy.py
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) .peers build *.egg-info

@@ -224,11 +224,15 @@ class Tag:
 # What the station alerts the pilot about (gcs/stages/alerts.py raises the first five; other stages the rest).
 AlertKind = Literal["fall", "unknown_person", "watch_offline", "link_lost", "no_go_zone", "link_restored",
                     "low_battery", "gps_lost", "command_failed", "pilot_control", "vehicle_message", "video_lost",
-                    "recording_stopped", "data_dropped", "previous_crash"]
+                    "recording_stopped", "data_dropped", "previous_crash", "geofence_breach"]
 # What the pilot can ask of the station (ui/controls.py, the web view; the vehicle stage carries them out).
 IntentName = Literal["arm", "disarm", "takeoff", "land", "rtl", "hold", "goto", "mission_start", "mission_pause",
                      "mission_upload", "gimbal", "point_at", "follow", "photo", "video_start", "video_stop",
-                     "ack_alert"]
+                     "ack_alert",
+                     # pilot commands (gcs/stages/pilot_commands.py; docs/webview.md, "Intents")
+                     "roi", "add_waypoint", "set_altitude", "set_speed", "set_mode", "params_refresh",
+                     "param_set", "params_import", "fence_upload", "fence_download", "manual_control",
+                     "manual_stop"]
 
 
 @dataclass(frozen=True, slots=True)

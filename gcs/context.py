@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from gcs.recording.recorder import Recorder
     from gcs.stages.geometry import FramePoser
     from gcs.stages.sim_truth import TruthScore
+    from gcs.vehicle_board import VehicleBoard
     from ui.web import WebView
 
 PerceptionMode = Literal["real", "sim", "none"]
@@ -53,4 +54,5 @@ class StationContext:
     flight_script: dict[str, Any] | None = None  # the flight script's outcome (took_off, landed, error, ...)
     flight_script_lock: asyncio.Lock | None = None
     follow: str | None = None  # the person (tag key or track id) the gimbal follows
+    vehicle_board: VehicleBoard | None = None  # pilot commands: each page's latest command outcomes
     gimbal_controlled: bool = False  # the station took gimbal control (DO_GIMBAL_MANAGER_CONFIGURE)

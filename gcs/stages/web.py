@@ -22,6 +22,7 @@ from collections import deque
 
 from fusion.geodesy import geo_to_enu
 from fusion.types import PostureEstimate, StationState
+from gcs.stages.pilot_commands import board as vehicle_board
 from ui.map import MapLayer
 from ui.model import camera_from_vehicle, drone_pose_en, people_rows, plan_geometry, watches_online
 from ui.roles import ControlLease, ExposureError, Presence, role_secrets
@@ -187,6 +188,7 @@ async def web_stage(station) -> None:
         station.stop()
         return
     station.ctx.web = {"pilot": views[0], "supervisor": views[1]}
+    views[0].vehicle_board = vehicle_board(station)
     builder = ViewStateBuilder(hfov_deg=float(station.cfg.get("video", {}).get("hfov_deg", 70.0)))
     postures = station.bus.subscribe("posture")
     frames = station.bus.subscribe("frame", policy="latest")

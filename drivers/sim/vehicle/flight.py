@@ -8,9 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.sim import fence as sim_fence
+from drivers.sim import manual as sim_manual
 from drivers.sim.vehicle.frames import DEFAULT_HOME, wrap180
-from drivers.sim.vehicle.px4 import MAIN_AUTO, MODE_NAMES, SUB_LAND, SUB_LOITER, SUB_MISSION, mavlink
-from fusion.geodesy import enu_to_geo
+from drivers.sim.vehicle.px4 import MAIN_AUTO, MODE_NAMES, SUB_LAND, SUB_LOITER, SUB_MISSION, SUB_RTL, SYSTEM_ID, mavlink
+from fusion.geodesy import enu_to_geo, geo_to_enu
 from fusion.types import CameraIntrinsics, CameraPose, GeoPoint
 
 
@@ -103,6 +105,8 @@ class FlightModel:
         self._wind_rng = np.random.default_rng([self.wind.seed, 17])
         self.wind_learnt = np.zeros(2)
         self.wind_now = np.array(self.wind.steady_en())
+        self.sticks = sim_manual.Sticks()  # MANUAL_CONTROL, flown in the manual modes
+        self.fence = sim_fence.FenceStore()  # geofence and rally points, enforced every step
 
     @property
     def flight_mode(self) -> str:
@@ -195,7 +199,9 @@ class FlightModel:
                 self._descend(dt)
         elif mode == "MISSION":
             self._mission_step(dt, now)
-        else:  # POSCTL etc.: hold still
+        elif mode in sim_manual.MANUAL_MODES:
+            sim_manual.fly(self, dt)
+        else:
             self.ve = self.vn = self.vu = 0.0
         drift = self._wind_step(dt)
         # integrate
@@ -228,6 +234,29 @@ class FlightModel:
         self._battery_step(dt)
         # gimbal: the manager turns the setpoint (or the ROI) into device angles; the device slews
         self._gimbal_step(dt)
+        self._fence_step()
+
+    def _on_manual_control(self, m) -> None:
+        if m.target in (0, SYSTEM_ID):
+            self.sticks.update(m)
+
+    def _fence_step(self) -> None:
+        if not self.armed or self.landed:
+            self.fence.breached = None
+            return
+        why = self.fence.check(self.e, self.n, self.u, lambda la, lo: geo_to_enu(self.home, la, lo),
+                               self.params["GF_MAX_HOR_DIST"][0], self.params["GF_MAX_VER_DIST"][0])
+        if why is None:
+            return
+        action = sim_fence.GF_ACTIONS.get(int(self.params["GF_ACTION"][0]), "hold")
+        self._statustext(f"Geofence breached: {why}; action {action}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        if action == "hold":
+            self.target, self.target_yaw = (self.e, self.n, self.u), None
+            self._set_mode(MAIN_AUTO, SUB_LOITER)
+        elif action == "return":
+            self._set_mode(MAIN_AUTO, SUB_RTL)
+        elif action in ("land", "terminate"):
+            self._set_mode(MAIN_AUTO, SUB_LAND)
 
     def _battery_step(self, dt: float) -> None:
         if self.armed:

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 
 from fusion.geodesy import geo_to_enu
+from drivers.sim import fence as sim_fence
 from drivers.sim.vehicle.px4 import MAIN_AUTO, SUB_LOITER, mavlink
 
 
@@ -42,7 +43,9 @@ class MissionProtocol:
     def _on_mission_count(self, m) -> None:
         mtype = getattr(m, "mission_type", 0)
         src = (m.get_srcSystem(), m.get_srcComponent())
-        if mtype != mavlink.MAV_MISSION_TYPE_MISSION or m.count == 0:
+        if mtype not in (0, sim_fence.MISSION_TYPE_FENCE, sim_fence.MISSION_TYPE_RALLY) or m.count == 0:
+            if mtype in self.fence.items:
+                self.fence.items[mtype] = []
             if mtype == mavlink.MAV_MISSION_TYPE_MISSION:
                 self.mission, self.mission_current, self.mission_state = [], 0, mavlink.MISSION_STATE_NO_MISSION
             self._mission_ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
@@ -66,6 +69,12 @@ class MissionProtocol:
             missing = min(set(range(up["count"])) - set(up["items"]))
             self._send(self._ap, self._ap.mav.mission_request_int_encode(*up["src"], missing, up["mtype"]))
             return
+        if up["mtype"] in self.fence.items:  # a geofence or rally points: stored, enforced by the flight model
+            self.fence.items[up["mtype"]] = [up["items"][i] for i in range(up["count"])]
+            self.fence.breached = None
+            self._upload = None
+            self._mission_ack(up["src"], mavlink.MAV_MISSION_ACCEPTED, up["mtype"])
+            return
         self.mission = [up["items"][i] for i in range(up["count"])]
         self.mission_current, self.mission_reached = 0, -1
         self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
@@ -77,23 +86,29 @@ class MissionProtocol:
 
     def _on_mission_request_list(self, m) -> None:
         mtype = getattr(m, "mission_type", 0)
-        n = len(self.mission) if mtype == mavlink.MAV_MISSION_TYPE_MISSION else 0
+        n = len(self.mission) if mtype == mavlink.MAV_MISSION_TYPE_MISSION else len(self.fence.items.get(mtype, []))
         self._send(self._ap, self._ap.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mtype))
 
     def _on_mission_request(self, m) -> None:
-        if not 0 <= m.seq < len(self.mission):
-            self._mission_ack((m.get_srcSystem(), m.get_srcComponent()), mavlink.MAV_MISSION_INVALID_SEQUENCE, 0)
+        mtype = getattr(m, "mission_type", 0)
+        items = self.fence.items.get(mtype, self.mission) if mtype else self.mission
+        if not 0 <= m.seq < len(items):
+            self._mission_ack((m.get_srcSystem(), m.get_srcComponent()), mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        it = self.mission[m.seq]
+        it = items[m.seq]
         self._send(self._ap, self._ap.mav.mission_item_int_encode(
             m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
             1 if it.seq == self.mission_current else 0, it.autocontinue, *it.params, it.x, it.y, it.z,
             getattr(m, "mission_type", 0)))
 
     def _on_mission_clear_all(self, m) -> None:
-        if getattr(m, "mission_type", 0) in (0, mavlink.MAV_MISSION_TYPE_ALL):
+        ctype = getattr(m, "mission_type", 0)
+        if ctype in (0, mavlink.MAV_MISSION_TYPE_ALL):
             self.mission, self.mission_current, self.mission_reached = [], 0, -1
             self.mission_state = mavlink.MISSION_STATE_NO_MISSION
+        for t in self.fence.items:
+            if ctype in (t, mavlink.MAV_MISSION_TYPE_ALL):
+                self.fence.items[t] = []
         self._mission_ack((m.get_srcSystem(), m.get_srcComponent()), mavlink.MAV_MISSION_ACCEPTED,
                           getattr(m, "mission_type", 0))
 

@@ -22,6 +22,12 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MNT_RATE_PITCH": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),  # gimbal slew, deg/s
     "MNT_RATE_YAW": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "COM_RC_IN_MODE": (4.0, mavlink.MAV_PARAM_TYPE_INT32),  # 4 = no RC needed
+    "COM_RC_LOSS_T": (0.5, mavlink.MAV_PARAM_TYPE_REAL32),  # sticks older than this count as centred
+    "MPC_VEL_MANUAL": (10.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_MAN_Y_MAX": (150.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "GF_ACTION": (2.0, mavlink.MAV_PARAM_TYPE_INT32),  # drivers/sim/fence.py GF_ACTIONS; 2 = Hold
+    "GF_MAX_HOR_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),  # 0 = no limit
+    "GF_MAX_VER_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),
 }
 
 

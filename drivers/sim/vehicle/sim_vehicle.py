@@ -64,6 +64,7 @@ class SimVehicle(FlightModel, Telemetry, AutopilotCommands, MissionProtocol, Par
         **MissionProtocol.MISSION_MESSAGES,
         **GimbalComponent.GIMBAL_MESSAGES,
         **SigningComponent.SIGNING_MESSAGES,
+        "MANUAL_CONTROL": FlightModel._on_manual_control,
     }
     # PX4 runs the gimbal manager in the autopilot: its commands are the autopilot's
     AUTOPILOT_COMMANDS = {**AutopilotCommands.AUTOPILOT_COMMANDS, **GimbalComponent.GIMBAL_MANAGER_COMMANDS}
