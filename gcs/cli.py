@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tlog": ("gcs.commands.tlog", "read a MAVLink telemetry log into a timeline"),
     "relay": ("gcs.commands.relay", "republish a camera stream over Zenoh"),
     "calibrate": ("gcs.commands.calibrate", "camera intrinsics from checkerboard views"),
+    "watch-bridge": ("gcs.commands.watch_bridge", "republish a phone or watch sensor app (CSV, phyphox, "
+                     "Sensor Logger) as a watch over Zenoh"),
     "missions": ("gcs.commands.missions", "recorded missions: list, purge, retention, import-tlog, export, rerun, search"),
     "watch-floor": ("gcs.commands.watch_floor", "supervisor station: every drone's people in one view"),
     "signing": ("gcs.commands.signing", "give the drone its MAVLink 2 signing key (SETUP_SIGNING)"),
