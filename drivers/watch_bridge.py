@@ -46,6 +46,7 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 # A resting or walking wearer's mean |specific force| is g; far from it the unit (or the sensor: an
 # acceleration *without* gravity) is wrong, and the posture models would be fed nonsense.
 GRAVITY_BAND_M_S2 = (6.0, 14.0)
+CHECK_SPAN_S = 1.5  # seconds of acceleration the unit check looks at before anything is sent
 
 
 class BridgeError(ValueError):
@@ -212,6 +213,16 @@ class WatchPublisher:
         self._handles = (token, self._pub, q)
         return self
 
+    def wait_for_station(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
+        """Wait until some station subscribes to this watch's IMU (it does once it sees the token), so
+        that a recording replayed fast is not put into the void. False after `timeout_s`."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not (stop and stop.is_set()):
+            if self._pub is not None and self._pub.matching_status.matching:
+                return True
+            time.sleep(0.02)
+        return self._pub is not None and self._pub.matching_status.matching
+
     def _answer(self, query: Any) -> None:
         query.reply(wp.PROFILE_KEY.format(watch_id=self.watch_id), wp.encode_profile(self.profile))
 
@@ -242,10 +253,16 @@ def check_gravity(acc_m_s2: np.ndarray, what: str) -> None:
     lo, hi = GRAVITY_BAND_M_S2
     if lo <= mean <= hi:
         return
-    hint = ("it looks like g: give the unit as g" if 0.6 <= mean <= 1.4 else
-            "it looks like acceleration without gravity: use the accelerometer *including* gravity "
-            "(Android TYPE_ACCELEROMETER; Sensor Logger's TotalAcceleration; phyphox 'Acceleration with g')"
-            if mean < lo else "check the unit")
+    # Gravity is a steady part of the signal: over a second or so its mean vector stays near it,
+    # while the wearer's own acceleration averages out.
+    steady = float(np.linalg.norm(acc_m_s2.mean(axis=0)))
+    if steady < 0.3 * mean:
+        hint = ("it looks like acceleration without gravity: use the accelerometer *including* gravity "
+                "(Android TYPE_ACCELEROMETER; Sensor Logger's TotalAcceleration; phyphox 'Acceleration with g')")
+    elif 0.6 <= mean <= 1.4:
+        hint = "it looks like g: give the unit as g"
+    else:
+        hint = "check the unit"
     raise BridgeError(f"{what}: mean |acceleration| is {mean:.2f} m/s^2, not about 9.81; {hint}")
 
 
@@ -263,33 +280,60 @@ class Bridge:
         self._unchecked = check_units
         self._lock = threading.Lock()
         self._pending: tuple[float, np.ndarray] | None = None
+        self._first_acc: list[Readings] = []
         self.error: BridgeError | None = None
 
     def feed(self, readings: Iterable[Readings | None]) -> int:
         """Add readings, publish what is ready; returns batches put. Raises BridgeError on wrong units."""
         with self._lock:
+            if self.error is not None:
+                raise self.error  # a stream found wrong stays refused: nothing of it is ever sent
             for r in readings:
-                if r is not None and r.channel == "acc" and self._unchecked and len(r.t_s) >= 10:
-                    check_gravity(r.values, self.what)
-                    self._unchecked = False
+                if r is not None and r.channel == "acc" and self._unchecked:
+                    self._first_acc.append(r)
                 self.resampler.add(r)
-            put = 0
-            for t0, samples, new_run in self.resampler.take():
-                if new_run or self._pending is None:
-                    put += self._flush()
-                    self._pending = (t0, samples)
-                else:
-                    p0, ps = self._pending
-                    self._pending = (p0, np.vstack([ps, samples]))
-                p0, ps = self._pending
-                full = len(ps) - len(ps) % self.publisher.batch_n
-                if full:
-                    put += self.publisher.publish_run(p0, ps[:full])
-                    self._pending = (p0 + full / self.publisher.rate_hz, ps[full:]) if full < len(ps) else None
-            return put
+            if self._unchecked:
+                # Nothing goes out before the unit check has seen enough of the stream to judge it.
+                if not self._first_acc:
+                    return 0
+                span = self._first_acc[-1].t_s[-1] - self._first_acc[0].t_s[0]
+                if span < CHECK_SPAN_S:
+                    return 0
+                self._check()
+            return sum(self._add_run(*run) for run in self.resampler.take())
+
+    def _check(self) -> None:
+        try:
+            check_gravity(np.vstack([r.values for r in self._first_acc]), self.what)
+        except BridgeError as e:
+            self.error = e
+            raise
+        self._unchecked, self._first_acc = False, []
+
+    def _add_run(self, t0: float, samples: np.ndarray, new_run: bool) -> int:
+        put = 0
+        if new_run or self._pending is None:
+            put += self._flush()
+            self._pending = (t0, samples)
+        else:
+            p0, ps = self._pending
+            self._pending = (p0, np.vstack([ps, samples]))
+        p0, ps = self._pending
+        full = len(ps) - len(ps) % self.publisher.batch_n
+        if full:
+            put += self.publisher.publish_run(p0, ps[:full])
+            self._pending = (p0 + full / self.publisher.rate_hz, ps[full:]) if full < len(ps) else None
+        return put
 
     def flush(self) -> int:
+        """Send what waits (a short last batch). A stream too short for the unit check is checked now."""
         with self._lock:
+            if self.error is not None:
+                return 0
+            if self._unchecked and self._first_acc:
+                self._check()
+                put = sum(self._add_run(*run) for run in self.resampler.take())
+                return put + self._flush()
             return self._flush()
 
     def _flush(self) -> int:
@@ -416,13 +460,13 @@ def read_csv(path: str | Path, *, units: CsvUnits = CsvUnits(), problems: Proble
                     pass
         return out
     t = column(cols["time"])[:, 0] * scale["time"]
-    out = []
-    for ch in CHANNELS:
-        if ch in cols:
-            r = _clean(ch, t, column(cols[ch]) * scale[ch], problems)
-            if r is not None:
-                out.append(r)
-    return out
+    data = {ch: column(cols[ch]) * scale[ch] for ch in CHANNELS if ch in cols}
+    # A row with one unreadable field is suspect as a whole: none of its values is used.
+    ok = np.isfinite(t) & np.all([np.isfinite(v).all(axis=1) for v in data.values()], axis=0)
+    if not ok.all():
+        problems("bad_value", f"{int((~ok).sum())} rows with a missing or non-numeric value", int((~ok).sum()))
+    order = np.argsort(t[ok], kind="stable")  # a recording is replayed in time order
+    return [Readings(ch, t[ok][order], v[ok][order]) for ch, v in data.items() if ok.any()]
 
 
 def _read_sensor_logger_dir(p: Path, problems: Problems) -> list[Readings]:
@@ -448,7 +492,8 @@ def _read_sensor_logger_dir(p: Path, problems: Problems) -> list[Readings]:
                     pass
         r = _clean(ch, vals[:, 0] * 1e-9, vals[:, 1:], problems)
         if r is not None:
-            out.append(r)
+            order = np.argsort(r.t_s, kind="stable")
+            out.append(Readings(ch, r.t_s[order], r.values[order]))
     return out
 
 

@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="address the Sensor Logger endpoint binds (default 127.0.0.1; a phone on the LAN "
                         "needs this host's LAN address)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until stopped)")
+    p.add_argument("--wait-station", type=float, default=10.0,
+                   help="--csv: seconds to wait for a station to subscribe before replaying (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if readings is not None:
             print(f"READY {profile.watch_id} csv", file=sys.stderr, flush=True)
+            if not publisher.wait_for_station(args.wait_station):
+                print(f"gcs watch-bridge: no station subscribed within {args.wait_station:g} s; replaying anyway",
+                      file=sys.stderr)
             if args.duration is not None:
                 threading.Timer(args.duration, stop.set).start()
             n = wb.replay(bridge, readings, speed=args.speed, stop=stop)

@@ -1,0 +1,431 @@
+"""`gcs watch-bridge`: phone sensor apps as watches, over real HTTP twins and real Zenoh on loopback.
+
+Each source's twin speaks the app's own API (a phyphox-like remote-access server, a Sensor Logger-like
+client POSTing pushes); a station WatchLink on a fresh tcp/127.0.0.1 port checks what arrives.
+"""
+import json
+import logging
+import math
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+import numpy as np
+import pytest
+
+from drivers import watch_bridge as wb
+from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
+from drivers.zenoh_watch import WatchLink
+from fusion.types import ImuBatch, WatchProfile
+
+ROOT = Path(__file__).resolve().parents[1]
+G = 9.80665
+
+
+def wait_for(pred, timeout_s=10.0, step_s=0.02):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(step_s)
+    return pred()
+
+
+def acc_true(t):
+    """A wrist swinging at 0.9 Hz with gravity on z, m/s^2."""
+    return np.stack([2.0 * np.sin(2 * np.pi * 0.9 * t), 0.5 * np.cos(2 * np.pi * 0.9 * t), G + 0.3 * np.sin(t)], 1)
+
+
+def gyro_true(t):
+    return np.stack([0.2 * np.cos(t), 1.1 * np.sin(2 * np.pi * 0.9 * t), -0.1 + 0.0 * t], 1)
+
+
+class Station:
+    def __init__(self):
+        self.endpoint = free_tcp_endpoint()
+        self.session = open_session(make_config(listen=[self.endpoint]))
+        self.events = queue.Queue()
+        self.link = WatchLink(self.session)
+        self.link.add_listener(self.events.put)
+        self.link.start()
+        self.seen = []
+
+    def batches(self, watch_id):
+        while True:
+            try:
+                self.seen.append(self.events.get_nowait())
+            except queue.Empty:
+                break
+        return [e for e in self.seen if isinstance(e, ImuBatch) and e.watch_id == watch_id]
+
+    def close(self):
+        self.link.close()
+        self.session.close()
+
+
+@pytest.fixture
+def station():
+    s = Station()
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def bridge_for(station):
+    made = []
+
+    def make(watch_id, *, consent=True, name="Ana", rate_hz=50.0, use_mag=False):
+        sess = open_session(make_config(mode="client", connect=[station.endpoint]))
+        pub = wb.WatchPublisher(sess, WatchProfile(watch_id, consent, name if consent else None),
+                                rate_hz=rate_hz).start()
+        made.append((pub, sess))
+        wait_for(lambda: watch_id in station.link.statuses)
+        return wb.Bridge(pub, wb.Resampler(rate_hz, use_mag=use_mag), what=watch_id)
+
+    yield make
+    for pub, sess in made:
+        pub.close()
+        sess.close()
+
+
+def samples_of(batches):
+    """(t (n,), acc (n,3), gyro (n,3)) of the batches in order, each sample at its batch's t + k/rate."""
+    t = np.concatenate([b.t_watch_s + np.arange(b.n) / b.rate_hz for b in batches])
+    return t, np.vstack([b.acc_m_s2 for b in batches]), np.vstack([b.gyro_rad_s for b in batches])
+
+
+# ---------------------------------------------------------------- recorded CSV
+
+
+def write_csv(path, t, acc, gyro, header="t_s,ax,ay,az,gx,gy,gz", extra_lines=()):
+    lines = [header] + [",".join(f"{v:.6f}" for v in (tt, *a, *g)) for tt, a, g in zip(t, acc, gyro)]
+    lines[5:5] = list(extra_lines)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_a_csv_in_g_and_deg_per_s_arrives_in_si_units_at_a_steady_rate_with_its_gap_kept(tmp_path, station,
+                                                                                       bridge_for, caplog):
+    rng = np.random.default_rng(1)
+    # About 100 Hz with jitter, and the phone silent from 2.0 s to 3.0 s.
+    t = np.cumsum(rng.uniform(0.006, 0.014, 600))
+    t = t[(t < 2.0) | (t > 3.0)]
+    path = tmp_path / "rec.csv"
+    write_csv(path, t, acc_true(t) / G, np.degrees(gyro_true(t)),
+              extra_lines=["1.0,not-a-number,0,1,0,0,0", "1.0,2,3"])
+    with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+        readings = wb.read_csv(path, units=wb.CsvUnits("s", "g", "deg/s"))
+    assert "bad_value" in caplog.text and "malformed" in caplog.text  # one line each, no crash
+    bridge = bridge_for("phone1")
+    t0 = 1765630000.0
+    sent = wb.replay(bridge, readings, speed=0, t0_unix=t0)
+    batches = wait_for(lambda: (b := station.batches("phone1")) and len(b) >= sent and b)
+    assert len(batches) == sent
+    assert [b.seq for b in batches] == list(range(sent))
+    assert all(b.rate_hz == 50.0 and b.mag_ut is None for b in batches)
+    ts, acc, gyro = samples_of(batches)
+    rec = ts - (t0 - t[0])  # back onto the recording's clock
+    assert np.allclose(np.diff(rec)[np.diff(rec) < 0.5], 0.02, atol=1e-4)  # steady 50 Hz inside each run
+    assert not ((rec > 2.0 + 0.02) & (rec < 3.0 - 0.02)).any()  # nothing invented in the gap
+    assert rec.min() >= t[0] - 1e-6 and rec.max() <= t[-1] + 1e-6
+    assert np.abs(acc - acc_true(rec)).max() < 0.05  # g -> m/s^2, interpolated
+    assert np.abs(gyro - gyro_true(rec)).max() < 0.01  # deg/s -> rad/s
+    assert len(rec) > 0.9 * 50 * (t[-1] - t[0] - 1.0)
+    assert station.link.stats["errors"] == {}
+    assert wait_for(lambda: station.link.profiles.get("phone1")) == WatchProfile("phone1", True, "Ana")
+
+
+def test_a_csv_whose_unit_is_wrong_or_column_missing_is_refused_with_a_clear_message(tmp_path, station,
+                                                                                 bridge_for):
+    t = np.arange(0, 2, 0.01)
+    path = tmp_path / "in_g.csv"
+    write_csv(path, t, acc_true(t) / G, gyro_true(t))
+    readings = wb.read_csv(path)  # says m/s^2 (the default) but holds g
+    bridge = bridge_for("phone2")
+    with pytest.raises(wb.BridgeError, match="looks like g"):
+        wb.replay(bridge, readings, speed=0)
+    with pytest.raises(wb.BridgeError, match="looks like g"):
+        bridge.feed(readings)  # and it stays refused
+    nograv = tmp_path / "linear.csv"
+    write_csv(nograv, t, acc_true(t) - [0, 0, G], gyro_true(t))
+    with pytest.raises(wb.BridgeError, match="without gravity"):
+        wb.replay(bridge_for("phone3"), wb.read_csv(nograv), speed=0)
+    time.sleep(0.3)
+    assert station.batches("phone2") == station.batches("phone3") == []  # nothing sent wrong
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,ax,ay,az\n0,0,0,9.8\n")
+    with pytest.raises(wb.BridgeError, match="gyro"):
+        wb.read_csv(bad)
+
+
+def test_phyphox_and_sensor_logger_csv_exports_are_read_with_their_units(tmp_path):
+    t = np.arange(0, 1, 0.01)
+    phy = tmp_path / "Raw Data.csv"
+    rows = ['"Time (s)","Acceleration x (m/s^2)","Acceleration y (m/s^2)","Acceleration z (m/s^2)",'
+            '"Gyroscope x (rad/s)","Gyroscope y (rad/s)","Gyroscope z (rad/s)"']
+    rows += [",".join(f"{v:.6f}" for v in (tt, *a, *g)) for tt, a, g in zip(t, acc_true(t), gyro_true(t))]
+    phy.write_text("\n".join(rows) + "\n")
+    got = {r.channel: r for r in wb.read_csv(phy)}
+    assert np.allclose(got["acc"].values, acc_true(t), atol=1e-5)
+    assert np.allclose(got["gyro"].values, gyro_true(t), atol=1e-5)
+    sl = tmp_path / "export"
+    sl.mkdir()
+    ns = (1765630000 + t) * 1e9
+    for name, v in (("TotalAcceleration.csv", acc_true(t)), ("Gyroscope.csv", gyro_true(t))):
+        (sl / name).write_text("time,seconds_elapsed,z,y,x\n" + "".join(
+            f"{int(n)},{tt},{z},{y},{x}\n" for n, tt, (x, y, z) in zip(ns, t, v)))
+    got = {r.channel: r for r in wb.read_csv(sl)}
+    assert np.allclose(got["acc"].t_s, 1765630000 + t, atol=1e-6)
+    assert np.allclose(got["gyro"].values, gyro_true(t), atol=1e-6)
+    (sl / "TotalAcceleration.csv").unlink()
+    with pytest.raises(wb.BridgeError, match="TotalAcceleration"):
+        wb.read_csv(sl)
+
+
+# ---------------------------------------------------------------- phyphox remote access
+
+
+class PhyphoxTwin:
+    """phyphox's remote-access REST API over real HTTP: acc at 100 Hz and gyro at 80 Hz on experiment
+    time, growing as the experiment runs; /time maps experiment time to the phone clock."""
+
+    SYSTEM_T0 = 1765630000.0
+
+    def __init__(self):
+        self.t_start = None
+        self.gap = (1.0, 1.8)  # experiment seconds in which the phone delivers no acc
+        self.faults = []  # answers to give instead of the next /get ones
+        self.requests = []
+        twin = self
+
+        class H(BaseHTTPRequestHandler):
+            def do_GET(self):
+                u = urlparse(self.path)
+                twin.requests.append(u.path)
+                if u.path == "/control":
+                    cmd = parse_qs(u.query).get("cmd", [""])[0]
+                    if cmd == "start" and twin.t_start is None:
+                        twin.t_start = time.monotonic()
+                    return self.send(json.dumps({"result": cmd in ("start", "stop", "clear")}).encode())
+                if u.path == "/time":
+                    return self.send(json.dumps([{"event": "START", "experimentTime": 0.0,
+                                                  "systemTime": twin.SYSTEM_T0}]).encode())
+                if u.path == "/get":
+                    if twin.faults:
+                        return self.send(twin.faults.pop(0))
+                    return self.send(json.dumps(twin.get(parse_qs(u.query, keep_blank_values=True))).encode())
+                self.send_error(404)
+
+            def send(self, body):
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *a):
+                pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), H)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+
+    def now(self):
+        return 0.0 if self.t_start is None else time.monotonic() - self.t_start
+
+    def series(self, rate):
+        t = np.arange(0, self.now(), 1 / rate)
+        return t
+
+    def get(self, q):
+        now = self.now()
+        ta = np.arange(0, now, 0.01)
+        ta = ta[(ta < self.gap[0]) | (ta > self.gap[1])]
+        tg = np.arange(0, now, 1 / 80)
+        data = {"accX": (ta, acc_true(ta)[:, 0]), "accY": (ta, acc_true(ta)[:, 1]),
+                "accZ": (ta, acc_true(ta)[:, 2]), "acc_time": (ta, ta),
+                "gyrX": (tg, gyro_true(tg)[:, 0]), "gyrY": (tg, gyro_true(tg)[:, 1]),
+                "gyrZ": (tg, gyro_true(tg)[:, 2]), "gyr_time": (tg, tg)}
+        out = {}
+        for name, (vals,) in ((k, v) for k, v in q.items()):
+            t, v = data[name]
+            if vals in ("", "full"):
+                sel = np.ones(len(t), bool)
+            else:
+                thr, _, ref = vals.partition("|")
+                ref_t = data[ref][0] if ref else t
+                sel = ref_t > float(thr)
+            out[name] = {"size": 0, "updateMode": "partial", "buffer": [float(x) for x in v[sel]]}
+        return {"buffer": out, "status": {"session": "a1b2c3", "measuring": self.t_start is not None,
+                                          "timedRun": False, "countDown": 0}}
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_phyphox_remote_access_is_polled_into_steady_batches_on_the_phone_clock(station, bridge_for, caplog):
+    twin = PhyphoxTwin()
+    twin.faults = [b"{not json", json.dumps({"status": {}}).encode(),
+                   json.dumps({"buffer": {"accX": {"buffer": [1]}}, "status": {}}).encode()]
+    try:
+        src = wb.PhyphoxSource(twin.url)
+        bridge = bridge_for("phy1")
+        with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+            wb.run_phyphox(bridge, src, interval_s=0.05, start=True, duration_s=2.6)
+        bridge.flush()
+    finally:
+        twin.close()
+    assert "/control" in twin.requests and "/time" in twin.requests
+    for kind in ("malformed", "missing_buffer"):
+        assert kind in caplog.text  # each fault: one clear line, the bridge went on
+    batches = wait_for(lambda: (b := station.batches("phy1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+    assert [b.seq for b in batches] == list(range(len(batches)))
+    ts, acc, gyro = samples_of(batches)
+    exp = ts - PhyphoxTwin.SYSTEM_T0  # the phone clock from /time, back to experiment time
+    assert exp.min() >= 0 and exp.max() < 3.0
+    assert not ((exp > 1.0 + 0.02) & (exp < 1.8 - 0.02)).any()  # the acc gap is not filled in
+    assert (exp < 1.0).sum() > 40 and (exp > 1.8).sum() > 20
+    assert np.abs(acc - acc_true(exp)).max() < 0.05
+    assert np.abs(gyro - gyro_true(exp)).max() < 0.01
+    assert station.link.stats["errors"] == {}
+
+
+def test_an_unreachable_phyphox_is_reported_and_nothing_is_sent(station, bridge_for, caplog):
+    bridge = bridge_for("phy2")
+    src = wb.PhyphoxSource(free_tcp_endpoint().replace("tcp/", "http://"), timeout_s=0.5)
+    with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+        assert wb.run_phyphox(bridge, src, interval_s=0.05, duration_s=0.3) == 0
+    assert "unreachable" in caplog.text
+    assert station.batches("phy2") == []
+    with pytest.raises(wb.BridgeError):
+        wb.PhyphoxSource("ftp://x")
+
+
+# ---------------------------------------------------------------- Sensor Logger HTTP push
+
+
+def post(url, body):
+    req = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
+def sensor_logger_pushes(t0_unix, seconds, *, period_s=0.2):
+    """What Sensor Logger's HTTP Push sends: every period_s, the readings since the last (acc 100 Hz,
+    gyro 90 Hz, a location entry in between), times in Unix nanoseconds."""
+    msgs = []
+    for k, lo in enumerate(np.arange(0, seconds, period_s)):
+        ta = np.arange(lo, lo + period_s - 1e-9, 0.01)
+        tg = np.arange(math.ceil(lo * 90) / 90, lo + period_s - 1e-9, 1 / 90)
+        payload = [{"name": "totalacceleration", "time": int(round((t0_unix + t) * 1e9)),
+                    "values": dict(zip("xyz", map(float, a)))} for t, a in zip(ta, acc_true(ta))]
+        payload += [{"name": "gyroscope", "time": int(round((t0_unix + t) * 1e9)),
+                     "values": dict(zip("xyz", map(float, g))), "accuracy": 3} for t, g in zip(tg, gyro_true(tg))]
+        payload.append({"name": "location", "time": int((t0_unix + lo) * 1e9), "values": {"latitude": 47.0}})
+        msgs.append({"messageId": k, "sessionId": "s1", "deviceId": "d1", "payload": payload})
+    return msgs
+
+
+def test_sensor_logger_pushes_become_batches_and_bad_pushes_are_refused(station, bridge_for, caplog):
+    bridge = bridge_for("sl1")
+    rx = wb.SensorLoggerReceiver(bridge).start()
+    try:
+        assert rx.url.startswith("http://127.0.0.1:")
+        t0 = 1765630000.0
+        msgs = sensor_logger_pushes(t0, 2.0)
+        with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+            assert post(rx.url, b"{oops") == 400
+            assert post(rx.url, json.dumps({"messageId": 0}).encode()) == 400
+            broken = json.loads(json.dumps(msgs[0]))
+            del broken["payload"][3]["values"]
+            broken["payload"][4]["values"]["x"] = None
+            assert post(rx.url, json.dumps(broken).encode()) == 200  # the good entries of it count
+            for m in msgs[1:]:
+                assert post(rx.url, json.dumps(m).encode()) == 200
+        assert "missing_field" in caplog.text and "not JSON" in caplog.text
+        bridge.flush()
+        batches = wait_for(lambda: (b := station.batches("sl1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+    finally:
+        rx.close()
+    ts, acc, gyro = samples_of(batches)
+    rel = ts - t0  # Sensor Logger's Unix ns, kept as the watch clock
+    assert np.allclose(np.diff(rel), 0.02, atol=1e-4)
+    assert rel.min() >= 0 and rel.max() < 2.0
+    assert len(rel) > 0.9 * 50 * 1.9
+    assert np.abs(acc - acc_true(rel)).max() < 0.05
+    assert np.abs(gyro - gyro_true(rel)).max() < 0.01
+    assert rx.pushes == {"refused": 2, "accepted": len(msgs)}
+    assert station.link.stats["errors"] == {}
+
+
+def test_pushes_without_gravity_or_in_g_are_refused_and_nothing_is_sent(station, bridge_for, caplog):
+    bridge = bridge_for("sl2")
+    rx = wb.SensorLoggerReceiver(bridge).start()
+    try:
+        msg = sensor_logger_pushes(1765620000.0, 0.4)[0]
+        for item in msg["payload"]:
+            if item["name"] == "totalacceleration":
+                item["name"] = "accelerometer"  # Android's acceleration without gravity, and no Gravity entry
+                item["values"]["z"] -= G
+        with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+            assert post(rx.url, json.dumps(msg).encode()) == 200
+        assert "no_gravity" in caplog.text
+        codes = []
+        for m in sensor_logger_pushes(1765630000.0, 2.4):
+            for item in m["payload"]:
+                if item["name"] == "totalacceleration":
+                    item["values"] = {k: v / G for k, v in item["values"].items()}  # g, sent as m/s^2
+            codes.append(post(rx.url, json.dumps(m).encode()))
+    finally:
+        rx.close()
+    first = codes.index(422)  # once the unit check has seen enough, the stream is refused, and stays so
+    assert set(codes[first:]) == {422} and set(codes[:first]) <= {200}
+    assert "looks like g" in str(bridge.error)
+    time.sleep(0.3)
+    assert station.batches("sl2") == []
+
+
+# ---------------------------------------------------------------- profile and the command line
+
+
+def test_profile_from_a_file_with_flags_overriding_and_consent_never_assumed(tmp_path):
+    f = tmp_path / "me.toml"
+    f.write_text('watch_id = "ana-phone"\nname = "Ana"\nage = 34\n')
+    assert wb.load_profile(f, watch_id=None, name=None, consent=None).consent is False
+    p = wb.load_profile(f, watch_id=None, name="Ana B", consent=True)
+    assert p == WatchProfile("ana-phone", True, "Ana B", 34)
+    j = tmp_path / "me.json"
+    j.write_text('{"watch_id": "x", "consent": "yes"}')
+    with pytest.raises(wb.BridgeError, match="consent"):
+        wb.load_profile(j, watch_id=None, name=None, consent=None)
+    with pytest.raises(wb.BridgeError, match="watch id"):
+        wb.load_profile(None, watch_id="bad id!", name=None, consent=True)
+
+
+def test_the_command_replays_a_csv_to_a_station(tmp_path, station):
+    t = np.arange(0, 1.5, 0.01)
+    path = tmp_path / "rec.csv"
+    write_csv(path, t, acc_true(t), gyro_true(t))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "watch-bridge", "--csv", str(path), "--connect",
+                        station.endpoint, "--watch-id", "cli1", "--consent", "--name", "Bo", "--speed", "0"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    batches = wait_for(lambda: len(station.batches("cli1")) >= 10 and station.batches("cli1"))
+    assert batches and batches[0].n == 5 and batches[0].rate_hz == 50.0
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "watch-bridge", "--csv", str(path), "--connect",
+                        station.endpoint, "--watch-id", "cli2", "--acc-unit", "g"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "not about 9.81" in r.stderr
