@@ -24,7 +24,7 @@ import urllib.error
 import urllib.parse
 import urllib.request
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -83,7 +83,8 @@ def _clean(channel: str, t_s: Any, values: Any, problems: Problems) -> Readings 
     v = np.asarray(values, dtype=np.float64).reshape(-1, 3)
     ok = np.isfinite(t) & np.isfinite(v).all(axis=1)
     if not ok.all():
-        problems("bad_value", f"{int((~ok).sum())} {channel} readings with a missing or non-finite value", int((~ok).sum()))
+        bad = int((~ok).sum())
+        problems("bad_value", f"{bad} {channel} readings with a missing or non-finite value", bad)
         t, v = t[ok], v[ok]
     return Readings(channel, t, v) if len(t) else None
 
@@ -123,9 +124,11 @@ class Resampler:
             t, v = readings.t_s, readings.values
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[order]
+            if not len(t):
+                return
             last = self._t[c][-1] if len(self._t[c]) else -math.inf
-            keep = np.concatenate([[t[0] > last] if len(t) else [], np.diff(t) > 0]).astype(bool) if len(t) else t.astype(bool)
-            if len(t) and not keep.all():
+            keep = (t > last) & np.concatenate([[True], np.diff(t) > 0])  # sorted: drops repeats, old ones
+            if not keep.all():
                 self.problems("out_of_order", f"{int((~keep).sum())} {c} readings not after the previous one",
                               int((~keep).sum()))
                 t, v = t[keep], v[keep]
@@ -307,6 +310,7 @@ class Bridge:
             check_gravity(np.vstack([r.values for r in self._first_acc]), self.what)
         except BridgeError as e:
             self.error = e
+            log.error("%s refused, nothing of it is sent: %s", self.what, e)
             raise
         self._unchecked, self._first_acc = False, []
 
@@ -565,6 +569,7 @@ class PhyphoxSource:
         self._since = {"acc": -math.inf, "gyro": -math.inf}
         self._session: str | None = None
         self._events: list[tuple[float, float]] = []  # (experiment time, system time) of START events
+        self._measuring = False
         self.polls = 0
 
     def _json(self, path: str) -> Any:
@@ -634,11 +639,15 @@ class PhyphoxSource:
             if self._session is not None:
                 log.info("phyphox: a new session (the experiment was reloaded); reading it from its start")
                 self._since = {"acc": -math.inf, "gyro": -math.inf}
+                self._events = []
                 self._session = session
                 return []
             self._session = session
-        if not self._events or status.get("measuring") and self.polls % 20 == 1:
+        measuring = bool(status.get("measuring"))
+        # A resume adds a START event with a new offset: read /time before mapping what follows it.
+        if not self._events or (measuring and not self._measuring) or (measuring and self.polls % 20 == 1):
             self._refresh_time()
+        self._measuring = measuring
         out = []
         for ch in ("acc", "gyro"):
             names = getattr(self.buffers, ch)
@@ -659,7 +668,8 @@ class PhyphoxSource:
                 self.problems("bad_value", f"{ch} buffer holds a value that is not a number")
                 continue
             t_exp = arr[3]
-            self._since[ch] = max(self._since[ch], float(np.nanmax(t_exp))) if np.isfinite(t_exp).any() else self._since[ch]
+            if np.isfinite(t_exp).any():
+                self._since[ch] = max(self._since[ch], float(np.nanmax(t_exp)))
             r = _clean(ch, t_exp, arr[:3].T, self.problems)
             if r is not None:
                 out.append(Readings(ch, self._to_phone_clock(r.t_s), r.values))
@@ -769,9 +779,13 @@ class SensorLoggerReceiver:
                 try:
                     receiver.bridge.feed(readings)
                 except BridgeError as e:
-                    receiver.bridge.error = e
                     receiver.pushes["refused"] += 1
                     self._reply(422, str(e))
+                    return
+                except Exception:  # a bug here must not take the endpoint down with it
+                    log.exception("sensor-logger push: failed to bridge a push")
+                    receiver.pushes["failed"] += 1
+                    self._reply(500, "internal error")
                     return
                 receiver.pushes["accepted"] += 1
                 self._reply(200, "ok")
@@ -823,7 +837,8 @@ def load_profile(path: str | Path | None, *, watch_id: str | None, name: str | N
             else:
                 data = json.loads(text)
         except ValueError as e:
-            raise BridgeError(f"profile {p}: not valid {'TOML' if p.suffix.lower() == '.toml' else 'JSON'} ({e})") from None
+            kind = "TOML" if p.suffix.lower() == ".toml" else "JSON"
+            raise BridgeError(f"profile {p}: not valid {kind} ({e})") from None
         if not isinstance(data, dict):
             raise BridgeError(f"profile {p}: expected an object with watch_id, consent, name, age, role")
     for key, value in (("watch_id", watch_id), ("name", name), ("consent", consent), ("age", age), ("role", role)):

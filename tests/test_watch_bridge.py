@@ -241,10 +241,6 @@ class PhyphoxTwin:
     def now(self):
         return 0.0 if self.t_start is None else time.monotonic() - self.t_start
 
-    def series(self, rate):
-        t = np.arange(0, self.now(), 1 / rate)
-        return t
-
     def get(self, q):
         now = self.now()
         ta = np.arange(0, now, 0.01)
@@ -255,7 +251,7 @@ class PhyphoxTwin:
                 "gyrX": (tg, gyro_true(tg)[:, 0]), "gyrY": (tg, gyro_true(tg)[:, 1]),
                 "gyrZ": (tg, gyro_true(tg)[:, 2]), "gyr_time": (tg, tg)}
         out = {}
-        for name, (vals,) in ((k, v) for k, v in q.items()):
+        for name, (vals, *_) in q.items():
             t, v = data[name]
             if vals in ("", "full"):
                 sel = np.ones(len(t), bool)
