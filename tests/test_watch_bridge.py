@@ -5,23 +5,18 @@ client POSTing pushes); a station WatchLink on a fresh tcp/127.0.0.1 port checks
 """
 import json
 import logging
-import math
 import os
 import queue
 import subprocess
 import sys
-import threading
 import time
-import urllib.error
-import urllib.request
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 import pytest
 
 from drivers import watch_bridge as wb
+from drivers.sim.phone_apps import PhyphoxServer, push, sensor_logger_messages
 from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
 from drivers.zenoh_watch import WatchLink
 from fusion.types import ImuBatch, WatchProfile
@@ -193,83 +188,19 @@ def test_phyphox_and_sensor_logger_csv_exports_are_read_with_their_units(tmp_pat
 # ---------------------------------------------------------------- phyphox remote access
 
 
-class PhyphoxTwin:
-    """phyphox's remote-access REST API over real HTTP: acc at 100 Hz and gyro at 80 Hz on experiment
-    time, growing as the experiment runs; /time maps experiment time to the phone clock."""
+SYSTEM_T0 = 1765630000.0
 
-    SYSTEM_T0 = 1765630000.0
 
-    def __init__(self):
-        self.t_start = None
-        self.gap = (1.0, 1.8)  # experiment seconds in which the phone delivers no acc
-        self.faults = []  # answers to give instead of the next /get ones
-        self.requests = []
-        twin = self
-
-        class H(BaseHTTPRequestHandler):
-            def do_GET(self):
-                u = urlparse(self.path)
-                twin.requests.append(u.path)
-                if u.path == "/control":
-                    cmd = parse_qs(u.query).get("cmd", [""])[0]
-                    if cmd == "start" and twin.t_start is None:
-                        twin.t_start = time.monotonic()
-                    return self.send(json.dumps({"result": cmd in ("start", "stop", "clear")}).encode())
-                if u.path == "/time":
-                    return self.send(json.dumps([{"event": "START", "experimentTime": 0.0,
-                                                  "systemTime": twin.SYSTEM_T0}]).encode())
-                if u.path == "/get":
-                    if twin.faults:
-                        return self.send(twin.faults.pop(0))
-                    return self.send(json.dumps(twin.get(parse_qs(u.query, keep_blank_values=True))).encode())
-                self.send_error(404)
-
-            def send(self, body):
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(body)))
-                self.end_headers()
-                self.wfile.write(body)
-
-            def log_message(self, *a):
-                pass
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), H)
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
-
-    def now(self):
-        return 0.0 if self.t_start is None else time.monotonic() - self.t_start
-
-    def get(self, q):
-        now = self.now()
-        ta = np.arange(0, now, 0.01)
-        ta = ta[(ta < self.gap[0]) | (ta > self.gap[1])]
-        tg = np.arange(0, now, 1 / 80)
-        data = {"accX": (ta, acc_true(ta)[:, 0]), "accY": (ta, acc_true(ta)[:, 1]),
-                "accZ": (ta, acc_true(ta)[:, 2]), "acc_time": (ta, ta),
-                "gyrX": (tg, gyro_true(tg)[:, 0]), "gyrY": (tg, gyro_true(tg)[:, 1]),
-                "gyrZ": (tg, gyro_true(tg)[:, 2]), "gyr_time": (tg, tg)}
-        out = {}
-        for name, (vals, *_) in q.items():
-            t, v = data[name]
-            if vals in ("", "full"):
-                sel = np.ones(len(t), bool)
-            else:
-                thr, _, ref = vals.partition("|")
-                ref_t = data[ref][0] if ref else t
-                sel = ref_t > float(thr)
-            out[name] = {"size": 0, "updateMode": "partial", "buffer": [float(x) for x in v[sel]]}
-        return {"buffer": out, "status": {"session": "a1b2c3", "measuring": self.t_start is not None,
-                                          "timedRun": False, "countDown": 0}}
-
-    def close(self):
-        self.server.shutdown()
-        self.server.server_close()
+def phone_series(seconds, acc_gap=(1.0, 1.8)):
+    """acc at 100 Hz (silent inside acc_gap) and gyro at 80 Hz, on experiment time."""
+    ta = np.arange(0, seconds, 0.01)
+    ta = ta[(ta < acc_gap[0]) | (ta > acc_gap[1])]
+    tg = np.arange(0, seconds, 1 / 80)
+    return (ta, acc_true(ta)), (tg, gyro_true(tg))
 
 
 def test_phyphox_remote_access_is_polled_into_steady_batches_on_the_phone_clock(station, bridge_for, caplog):
-    twin = PhyphoxTwin()
+    twin = PhyphoxServer(*phone_series(60.0), system_t0_s=SYSTEM_T0)
     twin.faults = [b"{not json", json.dumps({"status": {}}).encode(),
                    json.dumps({"buffer": {"accX": {"buffer": [1]}}, "status": {}}).encode()]
     try:
@@ -286,7 +217,7 @@ def test_phyphox_remote_access_is_polled_into_steady_batches_on_the_phone_clock(
     batches = wait_for(lambda: (b := station.batches("phy1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
     assert [b.seq for b in batches] == list(range(len(batches)))
     ts, acc, gyro = samples_of(batches)
-    exp = ts - PhyphoxTwin.SYSTEM_T0  # the phone clock from /time, back to experiment time
+    exp = ts - SYSTEM_T0  # the phone clock from /time, back to experiment time
     assert exp.min() >= 0 and exp.max() < 3.0
     assert not ((exp > 1.0 + 0.02) & (exp < 1.8 - 0.02)).any()  # the acc gap is not filled in
     assert (exp < 1.0).sum() > 40 and (exp > 1.8).sum() > 20
@@ -310,28 +241,13 @@ def test_an_unreachable_phyphox_is_reported_and_nothing_is_sent(station, bridge_
 
 
 def post(url, body):
-    req = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
-    try:
-        with urllib.request.urlopen(req, timeout=5) as r:
-            return r.status
-    except urllib.error.HTTPError as e:
-        return e.code
+    return push(url, body if isinstance(body, bytes) else json.dumps(body).encode())
 
 
-def sensor_logger_pushes(t0_unix, seconds, *, period_s=0.2):
-    """What Sensor Logger's HTTP Push sends: every period_s, the readings since the last (acc 100 Hz,
-    gyro 90 Hz, a location entry in between), times in Unix nanoseconds."""
-    msgs = []
-    for k, lo in enumerate(np.arange(0, seconds, period_s)):
-        ta = np.arange(lo, lo + period_s - 1e-9, 0.01)
-        tg = np.arange(math.ceil(lo * 90) / 90, lo + period_s - 1e-9, 1 / 90)
-        payload = [{"name": "totalacceleration", "time": int(round((t0_unix + t) * 1e9)),
-                    "values": dict(zip("xyz", map(float, a)))} for t, a in zip(ta, acc_true(ta))]
-        payload += [{"name": "gyroscope", "time": int(round((t0_unix + t) * 1e9)),
-                     "values": dict(zip("xyz", map(float, g))), "accuracy": 3} for t, g in zip(tg, gyro_true(tg))]
-        payload.append({"name": "location", "time": int((t0_unix + lo) * 1e9), "values": {"latitude": 47.0}})
-        msgs.append({"messageId": k, "sessionId": "s1", "deviceId": "d1", "payload": payload})
-    return msgs
+def sensor_logger_pushes(t0_unix, seconds):
+    """Sensor Logger's pushes every 0.2 s: acc 100 Hz, gyro 90 Hz, a location entry in each."""
+    ta, tg = np.arange(0, seconds, 0.01), np.arange(0, seconds, 1 / 90)
+    return sensor_logger_messages((ta, acc_true(ta)), (tg, gyro_true(tg)), t0_unix_s=t0_unix)
 
 
 def test_sensor_logger_pushes_become_batches_and_bad_pushes_are_refused(station, bridge_for, caplog):
