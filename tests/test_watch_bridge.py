@@ -341,3 +341,18 @@ def test_the_command_replays_a_csv_to_a_station(tmp_path, station):
                         station.endpoint, "--watch-id", "cli2", "--acc-unit", "g"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "not about 9.81" in r.stderr
+
+
+def test_a_real_hapt_recording_served_as_phyphox_serves_it_keeps_its_samples_and_postures(tmp_path):
+    """Real data: a held-out HAPT subject's phone, acc and gyro on their own jittered timelines."""
+    import argparse
+
+    from gcs.lab.evals import watch_bridge as ev
+
+    out = tmp_path / "eval.json"
+    args = argparse.Namespace(subjects=[5], seconds=40.0, jitter_ms=1.0, gyro_offset_ms=10.0, seed=0, output=out)
+    assert ev.run(args) == 0
+    s = json.loads(out.read_text())["summary"]
+    assert s["samples_received_pct"] == pytest.approx(100.0, abs=0.1)
+    assert s["rms_acc_m_s2"] < 0.05 and s["rms_gyro_rad_s"] < 0.02
+    assert s["windows"] >= 60 and s["posture_agreement_pct"] >= 95.0
