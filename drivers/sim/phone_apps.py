@@ -119,10 +119,11 @@ def sensor_logger_messages(acc: Series, gyro: Series, *, t0_unix_s: float, perio
     `t0_unix_s`), with a location entry in each, as the app sends whatever sensors are on."""
     end = max(float(acc[0][-1]), float(gyro[0][-1]))
     msgs = []
-    for k, lo in enumerate(np.arange(0.0, end + period_s, period_s)):
+    for k in range(int(end // period_s) + 1):
+        lo = k * period_s
         payload: list[dict] = []
         for name, (ts, v), extra in ((acc_name, acc, {}), ("gyroscope", gyro, {"accuracy": 3})):
-            m = (ts >= lo) & (ts < lo + period_s)
+            m = np.floor(ts / period_s + 1e-9).astype(int) == k  # each reading in exactly one push
             payload += [{"name": name, "time": int(round((t0_unix_s + t) * 1e9)),
                          "values": {"x": float(a[0]), "y": float(a[1]), "z": float(a[2])}, **extra}
                         for t, a in zip(ts[m], v[m])]

@@ -10,8 +10,8 @@ publishes over real Zenoh (loopback) to a station WatchLink. Reported per record
   rms       bridged minus recorded (interpolated at the same instants), acc m/s^2 and gyro rad/s
   agree     the committed posture_watch.onnx on 6 s windows (hop 1 s) of the bridged stream vs of the
             recording itself: the fraction of windows labelled the same
-  acc       accuracy of both against HAPT's labels (stand/sit = stand, walking = walk, lie = fall;
-            windows with >= 90 % one posture)
+  acc       accuracy of both against HAPT's labels (walking, stairs = walk; sit, stand, lie = stand,
+            as the model is trained; windows with >= 90 % one posture; "unknown" counts as wrong)
 Nothing here is tuned: the bridge's settings are its defaults.
 """
 from __future__ import annotations
@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 
 HELD_OUT = (5, 10, 15, 20, 25, 30)
+# The network says still for a resting wrist wherever it rests; fall needs an impact (docs/posture.md),
+# so HAPT's lying is still here: walk, upstairs, downstairs -> walk; sit, stand, lie -> stand.
+STILL_AS_STAND = {1: "walk", 2: "walk", 3: "walk", 4: "stand", 5: "stand", 6: "stand"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.zenoh_watch import WatchLink
     from fusion.types import POSTURES, ImuBatch
     from fusion.watch_posture import WatchPostureModel, windows_at_20hz
-    from gcs.lab.hapt import POSTURE_OF_ACTIVITY, HaptError, load_recordings
+    from gcs.lab.hapt import HaptError, load_recordings
 
     try:
         recs = [r for r in load_recordings() if r.subject in set(args.subjects)]
@@ -150,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             d_lab, _ = model.classify(*windows_at_20hz(da, dg, 50.0))
             b_lab, _ = model.classify(*windows_at_20hz(ba, bg, 50.0))
             post = np.full(len(act), -1)
-            for a, p in POSTURE_OF_ACTIVITY.items():
+            for a, p in STILL_AS_STAND.items():
                 post[act == a] = POSTURES.index(p)
             truth = []
             for e in ends:
