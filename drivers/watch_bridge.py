@@ -46,6 +46,7 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 # A resting or walking wearer's mean |specific force| is g; far from it the unit (or the sensor: an
 # acceleration *without* gravity) is wrong, and the posture models would be fed nonsense.
 GRAVITY_BAND_M_S2 = (6.0, 14.0)
+UNMATCHED_S = 10.0  # readings kept of one channel while another has none
 CHECK_SPAN_S = 1.5  # seconds of acceleration the unit check looks at before anything is sent
 
 
@@ -179,7 +180,24 @@ class Resampler:
                 self._trim(self._next)
             if self._next is not None:
                 self._trim(self._next)
+            self._forget_unmatched()
         return out
+
+    def _forget_unmatched(self) -> None:
+        """A channel that never comes (a source without a gyroscope) must not make the others pile up."""
+        silent = [c for c in self.channels if len(self._t[c]) < 2]
+        if not silent:
+            return
+        for c in self.channels:
+            if len(self._t[c]) and self._t[c][-1] - self._t[c][0] > UNMATCHED_S:
+                self.problems("missing_channel", f"{c} readings but no {', '.join(silent)} for "
+                                                 f"{UNMATCHED_S:g} s: nothing can be sent without it")
+                self._trim(self._t[c][-1] - UNMATCHED_S)
+
+    def take_nothing_yet(self) -> None:
+        """Waiting (for the unit check): bound what is kept, as `take` does."""
+        with self._lock:
+            self._forget_unmatched()
 
     def _trim(self, before: float) -> None:
         """Forget readings no longer needed: all but the last one at or before `before`."""
@@ -298,6 +316,7 @@ class Bridge:
             if self._unchecked:
                 # Nothing goes out before the unit check has seen enough of the stream to judge it.
                 if not self._first_acc:
+                    self.resampler.take_nothing_yet()
                     return 0
                 span = self._first_acc[-1].t_s[-1] - self._first_acc[0].t_s[0]
                 if span < CHECK_SPAN_S:

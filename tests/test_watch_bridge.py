@@ -309,6 +309,17 @@ def test_pushes_without_gravity_or_in_g_are_refused_and_nothing_is_sent(station,
     assert station.batches("sl2") == []
 
 
+def test_a_stream_without_a_gyroscope_sends_nothing_says_why_and_stays_bounded(caplog):
+    r = wb.Resampler(50.0)
+    with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):
+        for k in range(40):
+            t = np.arange(k, k + 1, 0.01)
+            r.add(wb.Readings("acc", t, acc_true(t)))
+            assert r.take() == []
+    assert "no gyro" in caplog.text
+    assert len(r._t["acc"]) <= 100 * wb.UNMATCHED_S + 2  # 10 s of readings, not 40
+
+
 # ---------------------------------------------------------------- profile and the command line
 
 
