@@ -156,7 +156,8 @@ class Resampler:
                     tc = self._t[c]
                     i = np.clip(np.searchsorted(tc, grid, side="right"), 1, len(tc) - 1)
                     right[c] = i
-                    ok &= (tc[i] - tc[i - 1]) <= self.max_gap_s
+                    # A grid point on a reading needs no neighbour: it may sit right at a gap's edge.
+                    ok &= ((tc[i] - tc[i - 1]) <= self.max_gap_s) | (grid == tc[i - 1]) | (grid == tc[i])
                 k = n if ok.all() else int(np.argmin(ok))
                 if k:
                     cols = []
@@ -173,8 +174,12 @@ class Resampler:
                 # channel has a reading again after it.
                 self.problems("gap", f"a sensor went silent for more than {self.max_gap_s:g} s; the stream "
                                      "goes on after it as a new run (no samples invented)")
-                self._next = max(float(self._t[c][min(np.searchsorted(self._t[c], grid[k], side="left"),
-                                                      len(self._t[c]) - 1)]) for c in self.channels)
+                restart = max(float(self._t[c][min(np.searchsorted(self._t[c], grid[k], side="left"),
+                                                   len(self._t[c]) - 1)]) for c in self.channels)
+                if restart <= grid[k]:  # cannot happen (the silent channel's next reading is later); never spin
+                    self._next = float(grid[k])
+                    break
+                self._next = restart
                 new_run = True
                 self.runs += 1
                 self._trim(self._next)
@@ -588,7 +593,6 @@ class PhyphoxSource:
         self._since = {"acc": -math.inf, "gyro": -math.inf}
         self._session: str | None = None
         self._events: list[tuple[float, float]] = []  # (experiment time, system time) of START events
-        self._measuring = False
         self.polls = 0
 
     def _json(self, path: str) -> Any:
@@ -596,6 +600,9 @@ class PhyphoxSource:
         try:
             with urllib.request.urlopen(self.base + path, timeout=self.timeout_s) as r:
                 body = r.read(8 << 20)
+        except urllib.error.HTTPError as e:
+            self.problems(f"http_{e.code}", f"{path.split('?')[0]} answered HTTP {e.code}")
+            return None
         except (urllib.error.URLError, OSError) as e:
             self.problems("unreachable", f"{self.base}{path.split('?')[0]}: {e}")
             return None
@@ -662,11 +669,6 @@ class PhyphoxSource:
                 self._session = session
                 return []
             self._session = session
-        measuring = bool(status.get("measuring"))
-        # A resume adds a START event with a new offset: read /time before mapping what follows it.
-        if not self._events or (measuring and not self._measuring) or (measuring and self.polls % 20 == 1):
-            self._refresh_time()
-        self._measuring = measuring
         out = []
         for ch in ("acc", "gyro"):
             names = getattr(self.buffers, ch)
@@ -691,8 +693,12 @@ class PhyphoxSource:
                 self._since[ch] = max(self._since[ch], float(np.nanmax(t_exp)))
             r = _clean(ch, t_exp, arr[:3].T, self.problems)
             if r is not None:
-                out.append(Readings(ch, self._to_phone_clock(r.t_s), r.values))
-        return out
+                out.append(r)
+        if out:
+            # Each resume adds a START event with a new offset. /time read after /get lists every
+            # START that came before these readings, however briefly the pause lasted.
+            self._refresh_time()
+        return [Readings(r.channel, self._to_phone_clock(r.t_s), r.values) for r in out]
 
 
 def run_phyphox(bridge: Bridge, source: PhyphoxSource, *, interval_s: float = 0.1, start: bool = False,

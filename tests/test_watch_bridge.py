@@ -9,6 +9,7 @@ import os
 import queue
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -217,13 +218,49 @@ def test_phyphox_remote_access_is_polled_into_steady_batches_on_the_phone_clock(
     batches = wait_for(lambda: (b := station.batches("phy1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
     assert [b.seq for b in batches] == list(range(len(batches)))
     ts, acc, gyro = samples_of(batches)
-    exp = ts - SYSTEM_T0  # the phone clock from /time, back to experiment time
+    start = twin.events[0]
+    assert start["event"] == "START" and start["systemTime"] >= SYSTEM_T0
+    exp = ts - start["systemTime"]  # the phone clock, back to experiment time
     assert exp.min() >= 0 and exp.max() < 3.0
     assert not ((exp > 1.0 + 0.02) & (exp < 1.8 - 0.02)).any()  # the acc gap is not filled in
     assert (exp < 1.0).sum() > 40 and (exp > 1.8).sum() > 20
     assert np.abs(acc - acc_true(exp)).max() < 0.05
     assert np.abs(gyro - gyro_true(exp)).max() < 0.01
     assert station.link.stats["errors"] == {}
+
+
+def test_a_paused_phyphox_run_resumes_on_the_phone_clock_with_the_pause_left_out(station, bridge_for):
+    twin = PhyphoxServer(*phone_series(60.0, acc_gap=(99, 99)), system_t0_s=SYSTEM_T0)
+    bridge = bridge_for("phy3")
+    src = wb.PhyphoxSource(twin.url)
+    stop = threading.Event()
+    runner = threading.Thread(target=wb.run_phyphox, args=(bridge, src),
+                              kwargs={"interval_s": 0.05, "start": True, "stop": stop})
+    runner.start()
+    try:
+        assert wait_for(lambda: twin.experiment_time() > 1.2)
+        twin.control("stop")  # the user taps pause ...
+        time.sleep(1.0)
+        twin.control("start")  # ... and play again: experiment time goes on from where it stopped
+        assert wait_for(lambda: twin.experiment_time() > 2.6)
+    finally:
+        stop.set()
+        runner.join(10)
+        twin.close()
+    bridge.flush()
+    batches = wait_for(lambda: (b := station.batches("phy3")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+    ts, acc, gyro = samples_of(batches)
+    starts = [e for e in twin.events if e["event"] == "START"]
+    pause = next(e for e in twin.events if e["event"] == "PAUSE")
+    assert len(starts) == 2
+    # Each sample's phone time, back to experiment time with the offset of the run it belongs to.
+    second = ts >= starts[1]["systemTime"]
+    exp = np.where(second, ts - (starts[1]["systemTime"] - starts[1]["experimentTime"]),
+                   ts - (starts[0]["systemTime"] - starts[0]["experimentTime"]))
+    assert not ((ts > pause["systemTime"] + 0.05) & (ts < starts[1]["systemTime"] - 0.05)).any()
+    assert second.sum() > 40 and (~second).sum() > 40
+    assert np.abs(acc - acc_true(exp)).max() < 0.05  # right values at the right phone times, both runs
+    assert np.abs(gyro - gyro_true(exp)).max() < 0.01
 
 
 def test_an_unreachable_phyphox_is_reported_and_nothing_is_sent(station, bridge_for, caplog):

@@ -43,7 +43,12 @@ class PhyphoxServer:
         self.session = session
         self.faults: list[bytes] = []
         self.requests: list[str] = []
-        self._t_start = time.monotonic() if started or not live else None
+        self._created = time.monotonic()
+        self._run_from: float | None = None  # monotonic time the current run began; None = paused
+        self._ran_s = 0.0  # experiment time accumulated by earlier runs (pauses do not count)
+        self.events: list[dict] = []  # /time: START and PAUSE with experiment and system time
+        if started or not live:
+            self.control("start")
         twin = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -51,13 +56,10 @@ class PhyphoxServer:
                 u = urlparse(self.path)
                 twin.requests.append(u.path)
                 if u.path == "/control":
-                    cmd = parse_qs(u.query).get("cmd", [""])[0]
-                    if cmd == "start" and twin._t_start is None:
-                        twin._t_start = time.monotonic()
-                    self._send(json.dumps({"result": cmd in ("start", "stop", "clear")}).encode())
+                    ok = twin.control(parse_qs(u.query).get("cmd", [""])[0])
+                    self._send(json.dumps({"result": ok}).encode())
                 elif u.path == "/time":
-                    self._send(json.dumps([{"event": "START", "experimentTime": 0.0,
-                                            "systemTime": twin.system_t0_s}]).encode())
+                    self._send(json.dumps(twin.events).encode())
                 elif u.path == "/get":
                     body = twin.faults.pop(0) if twin.faults else json.dumps(
                         twin.get(parse_qs(u.query, keep_blank_values=True))).encode()
@@ -80,10 +82,28 @@ class PhyphoxServer:
         threading.Thread(target=self.server.serve_forever, name="phyphox-twin", daemon=True).start()
         self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
 
+    def control(self, cmd: str) -> bool:
+        """start / stop (phyphox's pause) / clear, as the app's play and pause buttons do."""
+        if cmd == "start" and self._run_from is None:
+            self.events.append({"event": "START", "experimentTime": self.experiment_time(),
+                                "systemTime": self.system_time()})
+            self._run_from = time.monotonic()
+        elif cmd == "stop" and self._run_from is not None:
+            self._ran_s += time.monotonic() - self._run_from
+            self._run_from = None
+            self.events.append({"event": "PAUSE", "experimentTime": self.experiment_time(),
+                                "systemTime": self.system_time()})
+        return cmd in ("start", "stop", "clear")
+
+    def system_time(self) -> float:
+        """The phone's clock (Unix s): `system_t0_s` when this twin was made."""
+        return self.system_t0_s + (time.monotonic() - self._created)
+
     def experiment_time(self) -> float:
-        if self._t_start is None:
-            return 0.0
-        return math.inf if not self.live else time.monotonic() - self._t_start
+        if not self.live and self.events:
+            return math.inf
+        running = 0.0 if self._run_from is None else time.monotonic() - self._run_from
+        return self._ran_s + running
 
     def get(self, query: dict[str, list[str]]) -> dict:
         now = self.experiment_time()
@@ -105,7 +125,7 @@ class PhyphoxServer:
                 since, _, ref = sel.partition("|")
                 keep = (times[ref] if ref in times else times[name]) > float(since)
             out[name] = {"size": 0, "updateMode": "partial", "buffer": values[keep].tolist()}
-        return {"buffer": out, "status": {"session": self.session, "measuring": self._t_start is not None,
+        return {"buffer": out, "status": {"session": self.session, "measuring": self._run_from is not None,
                                           "timedRun": False, "countDown": 0}}
 
     def close(self) -> None:

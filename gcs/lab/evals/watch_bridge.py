@@ -73,7 +73,10 @@ def _bridge_one(rec, *, station, link_batches, bridge_session, watch_id, seconds
         twin.close()
     if not got or got[-1].seq != pub.seq - 1 or [b.seq for b in got] != list(range(len(got))):
         raise RuntimeError(f"{watch_id}: {len(got)} of {pub.seq} batches reached the station")
-    ts = np.concatenate([b.t_watch_s + np.arange(b.n) / b.rate_hz for b in got]) - system_t0
+    # Back from the phone's clock to experiment time, with the offset phyphox's /time states.
+    start = twin.events[0]
+    ts = np.concatenate([b.t_watch_s + np.arange(b.n) / b.rate_hz for b in got]) - (
+        start["systemTime"] - start["experimentTime"])
     return t, acc, gyro, rec.activity[:n], ts, np.vstack([b.acc_m_s2 for b in got]), \
         np.vstack([b.gyro_rad_s for b in got])
 
