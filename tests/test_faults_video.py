@@ -8,7 +8,8 @@ import signal
 import pytest
 
 from drivers.sim.video_feed import read_pattern_index
-from tests.test_zenoh_video import read_frames, spawn_feed, station, stop, wait_for  # noqa: F401  (fixture)
+from tests.conftest import wait_until
+from tests.test_zenoh_video import read_frames, spawn_feed, station, stop  # noqa: F401  (fixture)
 
 
 @pytest.mark.slow
@@ -19,7 +20,7 @@ def test_a_frozen_camera_is_reported_stalled_and_the_stream_resumes(station):  #
         assert len(first) == 5 and not station.stalled
         stream = station.stream_id
         p.send_signal(signal.SIGSTOP)
-        assert wait_for(lambda: station.stalled, timeout_s=5.0), "a frozen camera was not reported stalled"
+        wait_until(lambda: station.stalled, "a frozen camera reported stalled", timeout_s=5.0)
         assert station.online  # frozen, not gone: its liveliness has not lapsed yet
         p.send_signal(signal.SIGCONT)
         again = read_frames(station, 5)
