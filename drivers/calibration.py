@@ -37,7 +37,7 @@ def _from_arrays(k, dist, w, h, where: str, rms=None) -> Calibration:
     if w <= 0 or h <= 0:
         raise CalibrationError(f"{where}: image size {w}x{h} is not a size")
     d = tuple(float(v) for v in np.asarray(dist if dist is not None else [], float).ravel())
-    return Calibration(CameraIntrinsics(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])),
+    return Calibration(CameraIntrinsics(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), d),
                        d, None if rms is None else float(rms))
 
 

@@ -57,6 +57,6 @@ def calibrate(images: Iterable[np.ndarray], *, board: tuple[int, int] = (9, 6), 
                          f"at least {min_views} are needed (tilt it, fill the picture, vary the distance)")
     # k3 free overfits unless the views reach far into the corners: fixed, as usual for non-fisheye lenses
     rms, k, dist, _, _ = cv2.calibrateCamera(objs, imgs, (size[1], size[0]), None, None, flags=cv2.CALIB_FIX_K3)
+    d = tuple(float(v) for v in dist.ravel())
     return CalibrationResult(CameraIntrinsics(size[1], size[0], float(k[0, 0]), float(k[1, 1]), float(k[0, 2]),
-                                              float(k[1, 2])), tuple(float(v) for v in dist.ravel()),
-                             float(rms), len(imgs))
+                                              float(k[1, 2]), d), d, float(rms), len(imgs))

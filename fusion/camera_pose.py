@@ -144,7 +144,7 @@ def scaled_intrinsics(k: CameraIntrinsics, width_px: int, height_px: int) -> Cam
         return k
     s = width_px / k.width_px
     return CameraIntrinsics(width_px, height_px, k.fx_px * s, k.fy_px * s,
-                            k.cx_px * s, k.cy_px * s + (height_px - k.height_px * s) / 2)
+                            k.cx_px * s, k.cy_px * s + (height_px - k.height_px * s) / 2, k.dist_coeffs)
 
 
 # ---------------------------------------------------------------- samples and buffers

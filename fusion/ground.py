@@ -6,6 +6,11 @@ looking down (-90 = nadir), roll right-side-down positive — vehicle attitude a
 Pixels are OpenCV's: u right, v down, origin at the top-left pixel corner; the camera frame is
 x right, y down, z along the optical axis.
 
+With a calibrated lens (intrinsics.dist_coeffs) a pixel is first undistorted onto the ideal pinhole
+image (fusion/distortion.py) and a ground point's pixel is distorted the same way; the homography of
+`ground_homography` is the pinhole part alone (a plane's image through a distorting lens is no
+homography).
+
 A pixel whose ray does not reach the ground in front of the camera (at or above the horizon) maps to
 NaN, as does a ground point behind the camera; callers drop those.
 """
@@ -45,13 +50,23 @@ def _intrinsics(pose: CameraPose, intrinsics: CameraIntrinsics | None) -> Camera
     return k
 
 
+def pixel_rays(k: CameraIntrinsics, uv) -> np.ndarray:
+    """(n, 2) pixels -> (n, 3) rays (x, y, 1) in the camera frame, through the lens' distortion."""
+    from fusion.distortion import has_distortion, undistort
+
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    xy = np.stack([(uv[:, 0] - k.cx_px) / k.fx_px, (uv[:, 1] - k.cy_px) / k.fy_px], axis=1)
+    if has_distortion(k.dist_coeffs):
+        xy = undistort(xy, k.dist_coeffs)
+    return np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+
+
 def pixel_to_ground(pose: CameraPose, uv, *, intrinsics: CameraIntrinsics | None = None,
                     ground_up_m: float = 0.0) -> np.ndarray:
     """(n, 2) pixels -> (n, 2) ground (east, north) metres on the plane up = ground_up_m."""
     k = _intrinsics(pose, intrinsics)
     uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
-    rays = np.stack([(uv[:, 0] - k.cx_px) / k.fx_px, (uv[:, 1] - k.cy_px) / k.fy_px,
-                     np.ones(len(uv))], axis=1) @ camera_rotation(pose).T
+    rays = pixel_rays(k, uv) @ camera_rotation(pose).T
     height = pose.up_m - ground_up_m
     with np.errstate(divide="ignore", invalid="ignore"):
         s = -height / rays[:, 2]
@@ -70,10 +85,15 @@ def ground_to_pixel(pose: CameraPose, en, *, intrinsics: CameraIntrinsics | None
     p = np.stack([en[:, 0] - pose.east_m, en[:, 1] - pose.north_m,
                   np.full(len(en), ground_up_m - pose.up_m)], axis=1)
     c = p @ camera_rotation(pose)  # camera coordinates (R^T p per row)
+    from fusion.distortion import distort, has_distortion
+
     out = np.full((len(en), 2), np.nan)
     ok = c[:, 2] > 1e-9
-    out[ok, 0] = k.fx_px * c[ok, 0] / c[ok, 2] + k.cx_px
-    out[ok, 1] = k.fy_px * c[ok, 1] / c[ok, 2] + k.cy_px
+    xy = c[ok, :2] / c[ok, 2:3]
+    if has_distortion(k.dist_coeffs):
+        xy = distort(xy, k.dist_coeffs)
+    out[ok, 0] = k.fx_px * xy[:, 0] + k.cx_px
+    out[ok, 1] = k.fy_px * xy[:, 1] + k.cy_px
     return out
 
 

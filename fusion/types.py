@@ -85,6 +85,8 @@ class CameraIntrinsics:
     fy_px: float
     cx_px: float
     cy_px: float
+    # OpenCV's (k1, k2, p1, p2[, k3...]) on normalised coordinates (fusion/distortion.py); () = a pinhole
+    dist_coeffs: tuple[float, ...] = ()
 
     @staticmethod
     def from_hfov(width_px: int, height_px: int, hfov_deg: float) -> "CameraIntrinsics":

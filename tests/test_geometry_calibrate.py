@@ -2,6 +2,8 @@
 what the station reads; bad input is refused with the reason."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import subprocess
@@ -90,4 +92,5 @@ def test_the_station_uses_the_calibration_file(tmp_path):
     path = tmp_path / "cam.json"
     save_calibration(path, Calibration(K, (-0.1,), 0.2))
     geo = geometry_from_config(load_config(overrides=[f"camera.calibration={path}"]))
-    assert geo.geometry.intrinsics == K and geo.calibrated == K
+    # the lens' distortion travels with the intrinsics, so the ground projection undistorts
+    assert geo.geometry.intrinsics == dataclasses.replace(K, dist_coeffs=(-0.1,)) == geo.calibrated
