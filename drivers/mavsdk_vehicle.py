@@ -190,6 +190,9 @@ class MavsdkVehicle(PilotCommands):
         # The camera's pose per frame comes from this link's own telemetry (drivers/vehicle_pose.py);
         # the station may replace it with one built from its settings before connecting.
         self.camera_geometry = TelemetryGeometry()
+        from drivers.message_rates import RateRequests
+
+        self.rate_requests = RateRequests(self._send_bytes)  # as MAVSDK's own id, a ground station's
 
     # ------------------------------------------------------------------ connection
 
@@ -221,6 +224,7 @@ class MavsdkVehicle(PilotCommands):
             raise NotConnected(f"no autopilot answered on {self.url} within {timeout_s:.0f} s")
         self._system = system
         self._start_plugins()
+        self._tasks.append(asyncio.ensure_future(self.rate_requests.request(self._autopilot_id or (1, 1))))
         log.info("vehicle connected on %s", self.url)
 
     async def close(self) -> None:
@@ -283,6 +287,7 @@ class MavsdkVehicle(PilotCommands):
         now = self._clock()
         for msg in msgs:
             self.camera_geometry.on_message(msg, now)
+            self.rate_requests.on_message(msg)
             t = msg.get_type()
             if t == "HEARTBEAT":
                 if msg.autopilot == 8 or msg.type in (6, 26, 27, 30):  # not a flight controller

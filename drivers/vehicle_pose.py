@@ -9,6 +9,9 @@ link (the MAVSDK driver's tap hands them over on its reader thread) and feeds a
 - ATTITUDE_QUATERNION (preferred) or ATTITUDE: the body's attitude at the rate it comes;
 - GIMBAL_DEVICE_ATTITUDE_STATUS: the camera's attitude, in the earth or the vehicle frame its flags
   name (MAVLink's rule for neither flag: YAW_LOCK means earth frame);
+- DISTANCE_SENSOR (a downward rangefinder, orientation PITCH_270) and TERRAIN_REPORT (the autopilot's
+  terrain data): the vehicle's height above the ground, which sets the ground plane while fresh
+  (fusion/camera_pose.py); a reading outside the sensor's own range or flagged invalid gives none;
 - CAMERA_INFORMATION (lens, sensor, resolution) and CAMERA_FOV_STATUS (the field of view, which
   follows the zoom): intrinsics, unless a calibration file gave them.
 
@@ -24,7 +27,8 @@ import math
 import threading
 from typing import Any
 
-from fusion.camera_pose import (AttitudeSample, CameraGeometry, GeometrySettings, GimbalSample, PositionSample,
+from fusion.camera_pose import (AttitudeSample, CameraGeometry, GeometrySettings, GimbalSample, HeightSample,
+                                PositionSample,
                                 geodetic_to_enu, intrinsics_from_sensor, quat_from_euler, quat_normalized)
 from fusion.types import CameraIntrinsics, CameraPose, GeoPoint
 
@@ -33,6 +37,7 @@ log = logging.getLogger("drivers.vehicle_pose")
 LOG_EVERY_S = 10.0
 FLAG_YAW_LOCK, FLAG_YAW_IN_VEHICLE_FRAME, FLAG_YAW_IN_EARTH_FRAME = 16, 32, 64
 MAX_ALTITUDE_M = 20000.0
+SENSOR_ROTATION_DOWN = 25  # MAV_SENSOR_ROTATION_PITCH_270
 DRIFT_PER_S = 1e-4  # how fast the clock offset may creep up: well above any crystal's drift
 
 
@@ -168,6 +173,32 @@ class TelemetryGeometry:
         self.geometry.add_gimbal(GimbalSample(self._t(msg, arrival_s), q, earth))
         self.counts["gimbal"] = self.counts.get("gimbal", 0) + 1
 
+    def _distance(self, msg: Any, arrival_s: float) -> None:
+        if msg.orientation != SENSOR_ROTATION_DOWN:
+            self.counts["range_not_down"] = self.counts.get("range_not_down", 0) + 1
+            return  # an obstacle sensor looking sideways says nothing of the ground
+        lo, hi, d = msg.min_distance, msg.max_distance, msg.current_distance
+        if not 0 <= lo < hi:
+            return self._refuse(msg, f"range limits {lo}..{hi} cm are no range", arrival_s)
+        if not lo <= d <= hi or getattr(msg, "signal_quality", 0) == 1:
+            self.counts["range_out"] = self.counts.get("range_out", 0) + 1
+            return  # beyond its reach (too high) or flagged invalid: home's plane holds meanwhile
+        why = self.geometry.add_range(self._t(msg, arrival_s), d / 100.0)
+        if why:
+            self.counts["range_unused"] = self.counts.get("range_unused", 0) + 1
+            return
+        self.counts["range"] = self.counts.get("range", 0) + 1
+
+    def _terrain(self, msg: Any, arrival_s: float) -> None:
+        h = msg.current_height
+        if not (math.isfinite(h) and -100.0 <= h <= MAX_ALTITUDE_M):
+            return self._refuse(msg, f"height above terrain {h} m out of range", arrival_s)
+        if msg.pending and not msg.loaded:
+            return  # no terrain tiles around yet: its height is a guess
+        # no time stamp in the message: the arrival (terrain height changes slowly against the link's delay)
+        self.geometry.add_height("terrain", HeightSample(arrival_s, float(h)))
+        self.counts["terrain"] = self.counts.get("terrain", 0) + 1
+
     def _camera_information(self, msg: Any, arrival_s: float) -> None:
         info = (msg.focal_length, msg.sensor_size_h, msg.sensor_size_v, msg.resolution_h, msg.resolution_v)
         k = intrinsics_from_sensor(*info)
@@ -211,6 +242,8 @@ _HANDLERS = {
     "ATTITUDE": TelemetryGeometry._attitude,
     "GIMBAL_DEVICE_ATTITUDE_STATUS": TelemetryGeometry._gimbal,
     "CAMERA_INFORMATION": TelemetryGeometry._camera_information,
+    "DISTANCE_SENSOR": TelemetryGeometry._distance,
+    "TERRAIN_REPORT": TelemetryGeometry._terrain,
     "CAMERA_FOV_STATUS": TelemetryGeometry._fov,
 }
 

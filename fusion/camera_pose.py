@@ -16,6 +16,12 @@ vehicle's heading while roll and pitch stay earth-referenced, so the absolute or
 q_yaw(vehicle heading) * q_gimbal. A camera without a gimbal is fixed to the body:
 q_vehicle * q_mount.
 
+Height above the ground. A downward rangefinder (DISTANCE_SENSOR) or the autopilot's terrain data
+(TERRAIN_REPORT) say how far the vehicle is above the ground under it; where one of them has a sample
+within `agl_hold_s` of the frame, the ground plane is put that far below the vehicle
+(CameraPose.ground_up_m) instead of at home's height - a take-off from a roof or a hill no longer
+puts everyone metres off. The field is taken to be flat and level with the ground under the vehicle.
+
 A pose is given only when every stream it needs has samples on both sides of `t` no further apart
 than `max_gap_s`, or a sample within `max_hold_s` of `t` at the ends of a stream (past the newest,
 extrapolated from the last two): stale telemetry gives no pose (and a reason), never an old one
@@ -164,6 +170,12 @@ class AttitudeSample:
 
 
 @dataclass(frozen=True, slots=True)
+class HeightSample:
+    t_s: float
+    agl_m: float  # the vehicle's height above the ground under it (vertical)
+
+
+@dataclass(frozen=True, slots=True)
 class GimbalSample:
     t_s: float
     q: Quat  # camera-to-NED (earth_frame) or camera-to-heading frame
@@ -236,13 +248,16 @@ class GeometrySettings:
     """max_gap_s: the widest gap between two samples that is interpolated across; max_hold_s: how
     far past a stream's newest (or before its oldest) sample its value still holds; mount: the
     camera's fixed (pitch, yaw) degrees on the body when there is no gimbal, None = a gimbal is
-    needed; mount_up_m: the camera's height above the vehicle's reported position."""
+    needed; mount_up_m: the camera's height above the vehicle's reported position; agl_hold_s: how
+    far a height-above-ground sample holds (beyond: home's plane again)."""
 
     max_gap_s: float = 1.0
     max_hold_s: float = 0.25
     mount: tuple[float, float] | None = None
     mount_up_m: float = 0.0
     horizon_s: float = 5.0
+    agl_hold_s: float = 0.5  # how old a height above ground may be and still set the ground plane
+    max_range_tilt_deg: float = 30.0  # a body-fixed rangefinder tilted further hits the ground off to the side
 
 
 class CameraGeometry:
@@ -253,6 +268,8 @@ class CameraGeometry:
         self.position = SampleBuffer(s.horizon_s)
         self.attitude = SampleBuffer(s.horizon_s)
         self.gimbal = SampleBuffer(s.horizon_s)
+        self.heights = {"rangefinder": SampleBuffer(s.horizon_s), "terrain": SampleBuffer(s.horizon_s)}
+        self.ground_source = "home"  # where the last pose's ground plane came from
         self.origin: GeoPoint | None = None
         self.intrinsics: CameraIntrinsics | None = None
 
@@ -270,6 +287,30 @@ class CameraGeometry:
 
     def add_gimbal(self, s: GimbalSample) -> None:
         self.gimbal.add(s)
+
+    def add_height(self, source: str, s: HeightSample) -> None:
+        self.heights[source].add(s)
+
+    def add_range(self, t_s: float, distance_m: float) -> str:
+        """A body-fixed downward rangefinder's reading: its vertical height from the attitude at t_s.
+        "" when taken, else why not (no attitude then, tilted too far)."""
+        a = self._at(self.attitude, t_s)
+        if isinstance(a, str):
+            return f"no attitude at the reading ({a})"
+        down = quat_to_matrix(slerp(a[0].q, a[1].q, min(1.0, a[2])))[2, 2]  # body z's share of NED down
+        if down < math.cos(math.radians(self.settings.max_range_tilt_deg)):
+            return f"tilted {math.degrees(math.acos(max(-1.0, min(1.0, down)))):.0f} deg"
+        self.heights["rangefinder"].add(HeightSample(t_s, distance_m * down))
+        return ""
+
+    def _agl(self, t_s: float) -> tuple[float, str] | None:
+        hold = self.settings.agl_hold_s
+        for source in ("rangefinder", "terrain"):
+            b = self.heights[source].bracket(t_s, max_gap_s=2 * hold, max_hold_s=hold)
+            if not isinstance(b, str):
+                f = min(1.0, max(0.0, b[2]))
+                return b[0].agl_m + f * (b[1].agl_m - b[0].agl_m), source
+        return None
 
     def _at(self, buf: SampleBuffer, t_s: float):
         s = self.settings
@@ -308,9 +349,12 @@ class CameraGeometry:
         p0, p1, f = p
         east = p0.east_m + f * (p1.east_m - p0.east_m)
         north = p0.north_m + f * (p1.north_m - p0.north_m)
-        up = p0.up_m + f * (p1.up_m - p0.up_m) + self.settings.mount_up_m
+        vehicle_up = p0.up_m + f * (p1.up_m - p0.up_m)
+        agl = self._agl(t_s)
+        ground_up, self.ground_source = (0.0, "home") if agl is None else (vehicle_up - agl[0], agl[1])
         yaw, pitch, roll = euler_from_quat(q_cam)
-        return CameraPose(t_s, east, north, up, yaw, pitch, roll, k, self.origin), ""
+        return CameraPose(t_s, east, north, vehicle_up + self.settings.mount_up_m, yaw, pitch, roll, k, self.origin,
+                          ground_up), ""
 
     def pose_at(self, t_s: float, *, intrinsics: CameraIntrinsics | None = None) -> CameraPose | None:
         return self.locate(t_s, intrinsics=intrinsics)[0]

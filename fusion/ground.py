@@ -11,6 +11,9 @@ image (fusion/distortion.py) and a ground point's pixel is distorted the same wa
 `ground_homography` is the pinhole part alone (a plane's image through a distorting lens is no
 homography).
 
+The ground is the plane up = pose.ground_up_m (home's plane unless the vehicle knew its height above
+the ground); a `ground_up_m` argument is a height above that plane (a person's neck, say).
+
 A pixel whose ray does not reach the ground in front of the camera (at or above the horizon) maps to
 NaN, as does a ground point behind the camera; callers drop those.
 """
@@ -63,11 +66,11 @@ def pixel_rays(k: CameraIntrinsics, uv) -> np.ndarray:
 
 def pixel_to_ground(pose: CameraPose, uv, *, intrinsics: CameraIntrinsics | None = None,
                     ground_up_m: float = 0.0) -> np.ndarray:
-    """(n, 2) pixels -> (n, 2) ground (east, north) metres on the plane up = ground_up_m."""
+    """(n, 2) pixels -> (n, 2) ground (east, north) metres on the plane ground_up_m above the ground."""
     k = _intrinsics(pose, intrinsics)
     uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
     rays = pixel_rays(k, uv) @ camera_rotation(pose).T
-    height = pose.up_m - ground_up_m
+    height = pose.up_m - pose.ground_up_m - ground_up_m
     with np.errstate(divide="ignore", invalid="ignore"):
         s = -height / rays[:, 2]
     ok = (rays[:, 2] < -1e-9) & (s > 0) & np.isfinite(s)
@@ -83,7 +86,7 @@ def ground_to_pixel(pose: CameraPose, en, *, intrinsics: CameraIntrinsics | None
     k = _intrinsics(pose, intrinsics)
     en = np.atleast_2d(np.asarray(en, dtype=np.float64))
     p = np.stack([en[:, 0] - pose.east_m, en[:, 1] - pose.north_m,
-                  np.full(len(en), ground_up_m - pose.up_m)], axis=1)
+                  np.full(len(en), pose.ground_up_m + ground_up_m - pose.up_m)], axis=1)
     c = p @ camera_rotation(pose)  # camera coordinates (R^T p per row)
     from fusion.distortion import distort, has_distortion
 
@@ -105,7 +108,7 @@ def ground_homography(pose: CameraPose, *, intrinsics: CameraIntrinsics | None =
     depth, H[2, 2], is 0): then scaled to unit norm, since a homography is defined up to scale."""
     k = _intrinsics(pose, intrinsics)
     r = camera_rotation(pose).T  # camera-from-world
-    t = -r @ np.array([pose.east_m, pose.north_m, pose.up_m - ground_up_m])
+    t = -r @ np.array([pose.east_m, pose.north_m, pose.up_m - pose.ground_up_m - ground_up_m])
     h = k.matrix() @ np.stack([r[:, 0], r[:, 1], t], axis=1)
     norm = float(np.linalg.norm(h))
     if abs(h[2, 2]) > 1e-9 * norm:

@@ -114,6 +114,9 @@ class CameraPose:
     roll_deg: float = 0.0
     intrinsics: CameraIntrinsics | None = None
     origin: GeoPoint | None = None
+    # the ground plane's height in the same frame (0: home's plane; else from the vehicle's height above
+    # the ground, a rangefinder or terrain data): fusion.ground projects onto it
+    ground_up_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)

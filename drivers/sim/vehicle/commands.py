@@ -65,7 +65,7 @@ class AutopilotCommands:
         return self._send_home_on_request()
 
     def _cmd_message_interval(self, c: Command) -> int:
-        return ACCEPTED
+        return ACCEPTED if self.intervals.set(c.p[0], c.p[1]) else DENIED
 
     def _cmd_request_capabilities(self, c: Command) -> int:
         self._send_autopilot_version()

@@ -84,8 +84,21 @@ class SimVehicle(FlightModel, Telemetry, AutopilotCommands, MissionProtocol, Par
         self.wind = wind or Wind()
         self.dt = 1.0 / rate_hz
         self.attitude_hz = min(50.0, rate_hz)
+        from drivers.sim.vehicle.message_intervals import MessageIntervals
+
+        # the streams a station may set the rate of (MAV_CMD_SET_MESSAGE_INTERVAL)
+        self.intervals = MessageIntervals({
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / self.attitude_hz,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / self.attitude_hz,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+            mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS: 0.1,
+            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 0.1})
         # what CAMERA_INFORMATION reports: the lens and sensor of the picture the world renders
         self.camera_sensor = (4.406, 6.17, 3.47, 1280, 720)  # focal, sensor w, h (mm), resolution (70 deg hfov)
+        # a downward rangefinder's reach (m; None: none fitted) over a flat field `field_below_home_m`
+        # under home (a take-off from a roof)
+        self.rangefinder_max_m: float | None = None
+        self.field_below_home_m = 0.0
         self.faults = Faults()
         self._param_overrides = check_overrides(params)
         self.params: dict[str, list] = self._default_params()
@@ -274,6 +287,10 @@ class SimVehicle(FlightModel, Telemetry, AutopilotCommands, MissionProtocol, Par
             self._next[key] = now + period_s
             return True
         return False
+
+    def _stream_due(self, msg_id: int) -> bool:
+        period = self.intervals.period_s(msg_id)
+        return period is not None and self._due(f"msg{msg_id}", period)
 
     def _boot_ms(self) -> int:
         return int(self.now() * 1000) & 0xFFFFFFFF

@@ -1,5 +1,7 @@
-"""What the vehicle streams unasked: heartbeats of its three components (1 Hz), position and attitude
-(10 Hz), GPS, landed state, battery, mission progress and gimbal-manager status (2 Hz), home (1 Hz)."""
+"""What the vehicle streams unasked: heartbeats of its three components (1 Hz), position (10 Hz),
+attitude (50 Hz), gimbal attitude (10 Hz), a rangefinder if fitted (10 Hz) - each of these at the
+rate a station set (MAV_CMD_SET_MESSAGE_INTERVAL, drivers/sim/vehicle/message_intervals.py) - GPS, landed
+state, battery, mission progress and gimbal-manager status (2 Hz), home (1 Hz)."""
 from __future__ import annotations
 
 import math
@@ -31,23 +33,26 @@ class Telemetry:
                 mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
         gps_ok = not self.faults.gps_lost
         p = self.position()
+        if gps_ok and self._stream_due(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+            self._send(ap, ap.mav.global_position_int_encode(
+                self._boot_ms(), int(p.latitude_deg * 1e7), int(p.longitude_deg * 1e7),
+                int(p.absolute_altitude_m * 1000), int(self.u * 1000), int(self.vn * 100), int(self.ve * 100),
+                int(-self.vu * 100), int((self.yaw % 360) * 100)))
         if self._due("pos", 0.1):
             ms = self._boot_ms()
-            if gps_ok:
-                self._send(ap, ap.mav.global_position_int_encode(
-                    ms, int(p.latitude_deg * 1e7), int(p.longitude_deg * 1e7), int(p.absolute_altitude_m * 1000),
-                    int(self.u * 1000), int(self.vn * 100), int(self.ve * 100), int(-self.vu * 100),
-                    int((self.yaw % 360) * 100)))
             self._send(ap, ap.mav.local_position_ned_encode(ms, self.n, self.e, -self.u, self.vn, self.ve, -self.vu))
             self._send(ap, ap.mav.vfr_hud_encode(math.hypot(self.ve, self.vn), math.hypot(self.ve, self.vn),
                                                  int(self.yaw % 360), 50 if self.armed else 0,
                                                  p.absolute_altitude_m, self.vu))
-            self._gimbal_status(ms)
-        if self._due("att", 1.0 / self.attitude_hz):  # PX4's default ATTITUDE(_QUATERNION) stream rate
-            ms = self._boot_ms()
-            r, pi, y = math.radians(self.roll), math.radians(self.pitch), math.radians(wrap180(self.yaw))
-            self._send(ap, ap.mav.attitude_encode(ms, r, pi, y, 0.0, 0.0, 0.0))
-            self._send(ap, ap.mav.attitude_quaternion_encode(ms, *euler_to_q(r, pi, y), 0.0, 0.0, 0.0))
+        if self._stream_due(mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS):
+            self._gimbal_status(self._boot_ms())
+        r, pi, y = math.radians(self.roll), math.radians(self.pitch), math.radians(wrap180(self.yaw))
+        if self._stream_due(mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            self._send(ap, ap.mav.attitude_encode(self._boot_ms(), r, pi, y, 0.0, 0.0, 0.0))
+        if self._stream_due(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            self._send(ap, ap.mav.attitude_quaternion_encode(self._boot_ms(), *euler_to_q(r, pi, y), 0.0, 0.0, 0.0))
+        if self._stream_due(mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR):
+            self._distance_sensor()
         if self._due("slow", 0.5):
             ms = self._boot_ms()
             fix = mavlink.GPS_FIX_TYPE_3D_FIX if gps_ok else mavlink.GPS_FIX_TYPE_NO_FIX
@@ -85,6 +90,17 @@ class Telemetry:
         d = math.hypot(self.e, self.n)
         rssi = int(round(254 * max(0.05, 1.0 - d / 2000.0)))
         return rssi, rssi, 100, 40, 40, 0, 0
+
+    def _distance_sensor(self) -> None:
+        if self.rangefinder_max_m is None:
+            return
+        tilt = math.cos(math.radians(self.roll)) * math.cos(math.radians(self.pitch))
+        d = (self.u + self.field_below_home_m) / max(tilt, 1e-3)
+        lo, hi = 20, int(self.rangefinder_max_m * 100)
+        cm = int(round(d * 100)) if lo <= d * 100 <= hi else hi + 1  # out of reach: past max, as ArduPilot sends
+        self._send(self._ap, self._ap.mav.distance_sensor_encode(
+            self._boot_ms(), lo, hi, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0, mavlink.MAV_SENSOR_ROTATION_PITCH_270,
+            255, 0.05, 0.05, [0.0, 0.0, 0.0, 0.0], 100 if cm <= hi else 0))
 
     def _send_home(self) -> None:
         h = self.home
