@@ -10,8 +10,11 @@ station dates it by its capture stamp and `video.latency_s` (gcs/stages/geometry
 at random ground points in view (slant range <= 120 m); each one's foot pixel through the true
 pose, back through the derived pose, gives the ground error. Time is simulated: no sockets, no
 wall clock, so it runs in seconds and any grid is cheap; the UDP/MAVSDK path is covered by
-tests/test_geometry_link.py. What it leaves out: GPS and attitude-sensor error (the simulated
-autopilot reports its state exactly), lens distortion, a non-flat ground.
+tests/test_geometry_link.py. The "roof" cases take off from 3 m above the field: home's plane is then
+3 m above the people unless a downward rangefinder (DISTANCE_SENSOR at 10 Hz, +-2 cm noise, cm
+steps, tilt-corrected by the station) says the height above the field. What it leaves out: GPS and
+attitude-sensor error (the simulated autopilot reports its state exactly), lens distortion, a
+non-flat ground.
 """
 from __future__ import annotations
 
@@ -56,7 +59,8 @@ class _Drone:
     """The simulated autopilot's telemetry along a path, as MAVLink bytes with their arrival times."""
 
     def __init__(self, path, *, alt_m: float, pitch_deg: float, attitude_hz: float, duration_s: float, rng,
-                 width_px: int = 1280, height_px: int = 720) -> None:
+                 width_px: int = 1280, height_px: int = 720, field_below_home_m: float = 0.0,
+                 rangefinder: bool = False) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         from drivers.sim.vehicle import enu_to_geo
@@ -64,6 +68,7 @@ class _Drone:
         from fusion.types import CameraIntrinsics, GeoPoint
 
         self.path, self.alt_m, self.pitch_deg = path, alt_m, pitch_deg
+        self.field_below_home_m = field_below_home_m
         home = GeoPoint(47.397742, 8.545594, 488.0)
         senders = {c: mavlink.MAVLink(None, srcSystem=1, srcComponent=c) for c in (1, 100, 154)}
         self._parser = mavlink.MAVLink(None)
@@ -95,6 +100,10 @@ class _Drone:
             q = quat_from_euler(0.0, math.radians(pitch_deg), g_yaw)
             send(t, 154, mavlink.MAVLink_gimbal_device_attitude_status_message(
                 0, 0, ms(t), 4 | 8 | 32, list(q), 0, 0, 0, 0, yaw, float("nan"), 0))
+            if rangefinder:
+                d = (u + field_below_home_m) / (math.cos(roll) * math.cos(pitch)) + rng.normal(0, 0.02)
+                send(t, 1, mavlink.MAVLink_distance_sensor_message(
+                    ms(t), 20, 4000, int(round(d * 100)), 0, 0, 25, 255, 0.05, 0.05, [0, 0, 0, 0], 100))
         for i in range(int(duration_s * attitude_hz)):
             t = i / attitude_hz
             _, _, _, roll, pitch, yaw, _ = path(t, alt_m)
@@ -114,7 +123,8 @@ class _Drone:
         from fusion.types import CameraPose
 
         e, n, u, _, _, yaw, g_yaw = self.path(t_s, self.alt_m)
-        return CameraPose(t_s, e, n, u, math.degrees(yaw + g_yaw) % 360, self.pitch_deg, 0.0, self.intrinsics)
+        return CameraPose(t_s, e, n, u, math.degrees(yaw + g_yaw) % 360, self.pitch_deg, 0.0, self.intrinsics,
+                          None, -self.field_below_home_m)
 
 
 def _frames(latency_s: float, duration_s: float, rng, fps: float = 15.0, start_s: float = 2.0):
@@ -124,7 +134,8 @@ def _frames(latency_s: float, duration_s: float, rng, fps: float = 15.0, start_s
 
 
 def run_case(*, alt_m: float, pitch_deg: float, attitude_hz: float, latency_s: float, configured_s: float,
-             duration_s: float, people: int, seed: int) -> list[float]:
+             duration_s: float, people: int, seed: int, field_below_home_m: float = 0.0,
+             rangefinder: bool = False) -> list[float]:
     import numpy as np
 
     from drivers.vehicle_pose import TelemetryGeometry
@@ -133,7 +144,8 @@ def run_case(*, alt_m: float, pitch_deg: float, attitude_hz: float, latency_s: f
     from gcs.stages.geometry import FramePoser
 
     rng = np.random.default_rng(seed)
-    drone = _Drone(_circle, alt_m=alt_m, pitch_deg=pitch_deg, attitude_hz=attitude_hz, duration_s=duration_s, rng=rng)
+    drone = _Drone(_circle, alt_m=alt_m, pitch_deg=pitch_deg, attitude_hz=attitude_hz, duration_s=duration_s, rng=rng,
+                   field_below_home_m=field_below_home_m, rangefinder=rangefinder)
     geo, poser = TelemetryGeometry(), FramePoser(configured_s)
     image = np.zeros((720, 1280, 3), np.uint8)
     errors = []
@@ -147,7 +159,8 @@ def run_case(*, alt_m: float, pitch_deg: float, attitude_hz: float, latency_s: f
         uv = np.stack([rng.uniform(0, 1280, people * 4), rng.uniform(0, 720, people * 4)], axis=1)
         where = pixel_to_ground(true, uv)
         ok = np.isfinite(where).all(axis=1)
-        ok &= np.hypot(where[:, 0] - true.east_m, where[:, 1] - true.north_m) ** 2 + true.up_m ** 2 <= 120.0 ** 2
+        ok &= (np.hypot(where[:, 0] - true.east_m, where[:, 1] - true.north_m) ** 2
+               + (true.up_m - true.ground_up_m) ** 2 <= 120.0 ** 2)
         where = where[ok][:people]
         if not len(where):
             continue
@@ -253,14 +266,21 @@ def run(args: argparse.Namespace) -> int:
         cases.append(("latency, left at 0.12", 30.0, -45.0, 50.0, lat, 0.12))
         if estimates.get(lat) is not None:
             cases.append(("latency, estimated", 30.0, -45.0, 50.0, lat, max(0.0, estimates[lat].latency_s)))
+    ground = {"flat, rangefinder": (0.0, True), "roof 3 m, home plane": (3.0, False),
+              "roof 3 m, rangefinder": (3.0, True)}
+    for name in ground:
+        for alt in (10.0, 30.0):
+            cases.append((name, alt, -45.0, 50.0, 0.12, 0.12))
     print(f"gcs bench geometry: {args.duration:g} simulated s per case, {args.people} people in view per frame, "
           "15 fps; position + gimbal 10 Hz")
     print(f"{'case':<22} {'alt m':>5} {'pitch':>6} {'att Hz':>6} {'lat s':>6} {'set s':>6} "
           f"{'n':>6} {'median m':>9} {'p95 m':>7}")
     verdict = 0
     for name, alt, pitch, hz, lat, conf in cases:
+        below, rf = ground.get(name, (0.0, False))
         err = run_case(alt_m=alt, pitch_deg=pitch, attitude_hz=hz, latency_s=lat, configured_s=conf,
-                       duration_s=args.duration, people=args.people, seed=args.seed)
+                       duration_s=args.duration, people=args.people, seed=args.seed, field_below_home_m=below,
+                       rangefinder=rf)
         if not err:
             print(f"{name:<22} {alt:5.0f} {pitch:6.0f} {hz:6.0f} {lat:6.2f} {conf:6.2f}  no pose")
             verdict = 1
