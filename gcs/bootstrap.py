@@ -23,6 +23,7 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
               flight_script: bool = False, duration_s: float | None = None, flight_path=None,
               record: bool | None = None, tlog_path: str | Path | None = None,
               web: bool = False, zenoh: bool | None = None, perception: str | None = None,
+              discover_video: bool = False,
               truth: bool = False,
               extra_stages: Iterable[tuple[str, Stage]] = ()) -> Station:
     """Build the station.
@@ -43,6 +44,9 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
                   --perception sim` only) or "none"; default: "real" whenever there is a video path
                   (Zenoh video or video.source). With perception come the posture and fusion stages:
                   frame -> tracks -> posture -> tags
+    discover_video with no video path: ask the vehicle's MAVLink camera for its stream
+                  (VIDEO_STREAM_INFORMATION) and open it; perception then starts only once a stream
+                  is found (gcs/stages/video_source.py default_video_stage; `gcs fly`'s default)
     truth         score tracks and tags against the simulated world's ground truth (Zenoh
                   aerotag/sim/<drone>/truth -> bus "truth", state.stats["truth"]; simulation only)
     extra_stages  (name, stage) pairs added last
@@ -101,24 +105,17 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
         if not cfg.get("video", {}).get("source"):
             station.add_stage("zenoh_video", zenoh_video_stage)
             video_path = True
+    if discover_video and not video_path and hasattr(vehicle, "video_stream_uri"):
+        # no video named: the vehicle's camera may name its stream; perception starts only if it does
+        from gcs.stages.video_source import default_video_stage
+
+        then = _perception_stages("real" if perception is None else perception)
+        station.add_stage("video_discover", functools.partial(default_video_stage, then=then), restart=False)
+        perception = "none"  # until the stream is found (default_video_stage says)
     if perception is None:
         perception = "real" if video_path else "none"
-    if perception not in ("real", "sim", "none"):
-        raise ValueError(f"perception '{perception}' is not one of real, sim, none")
-    if perception != "none":
-        from gcs.stages.fusion import fusion_stage
-        from gcs.stages.posture import posture_stage
-
-        if perception == "real":
-            from gcs.stages.perception import perception_stage
-
-            station.add_stage("perception", perception_stage)
-        else:
-            from gcs.stages.sim_truth import sim_perception_stage
-
-            station.add_stage("perception", sim_perception_stage)
-        station.add_stage("posture", posture_stage)
-        station.add_stage("fusion", fusion_stage)
+    for name, st in _perception_stages(perception):
+        station.add_stage(name, st)
     station.ctx.perception_mode = perception
     if truth:
         from gcs.stages.sim_truth import truth_stage
@@ -131,3 +128,18 @@ def bootstrap(cfg: dict, *, vehicle: VehicleLink | None = None, sim: Any = None,
     for name, st in extra_stages:
         station.add_stage(name, st)
     return station
+
+
+def _perception_stages(perception: str) -> list:
+    if perception not in ("real", "sim", "none"):
+        raise ValueError(f"perception '{perception}' is not one of real, sim, none")
+    if perception == "none":
+        return []
+    from gcs.stages.fusion import fusion_stage
+    from gcs.stages.posture import posture_stage
+
+    if perception == "real":
+        from gcs.stages.perception import perception_stage
+    else:
+        from gcs.stages.sim_truth import sim_perception_stage as perception_stage
+    return [("perception", perception_stage), ("posture", posture_stage), ("fusion", fusion_stage)]

@@ -54,6 +54,7 @@ class Station:
         self._stages: list[tuple[str, Stage, bool]] = []
         self._stop = asyncio.Event()
         self.ctx = StationContext()  # what stages share besides the bus and state (gcs/context.py)
+        self._late: list[asyncio.Task] = []
         self.bus.on_drop(self._bus_dropped)  # nothing is dropped silently: the pilot gets an alert
 
     def _bus_dropped(self, topic: str, items: int, units: int) -> None:
@@ -66,6 +67,11 @@ class Station:
 
     def has_stage(self, name: str) -> bool:
         return any(n == name for n, *_ in self._stages)
+
+    def start_stage(self, name: str, stage: Stage, *, restart: bool = True) -> None:
+        """A stage that a running stage found was needed (the video path once the camera named its
+        stream): supervised like the others from now on, stopped with them."""
+        self._late.append(asyncio.create_task(self._supervise(name, stage, restart), name=name))
 
     def stop(self) -> None:
         self._stop.set()
@@ -108,6 +114,7 @@ class Station:
                     pass
         finally:
             self._stop.set()
+            tasks += self._late
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)

@@ -18,7 +18,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "serial:///dev/ttyUSB0:57600")
     p.add_argument("--plan", metavar="FILE", help="QGroundControl .plan to upload and fly to completion")
     p.add_argument("--video", metavar="URL", help="video source, a URL or file (sets video.source); 'mavlink': "
-                                                  "the stream the vehicle's camera names (VIDEO_STREAM_INFORMATION)")
+                                                  "the stream the vehicle's camera names (VIDEO_STREAM_INFORMATION), "
+                                                  "asked again until it answers; default (no --video, no Zenoh video): "
+                                                  "that stream if the camera names one, else no video and no perception "
+                                                  "models; 'none': do not ask the camera")
     p.add_argument("--zenoh", metavar="ENDPOINT", help="Zenoh endpoint for watches and video")
     p.add_argument("--port", type=int, default=None, help="web view port (default: config web.port, 8080)")
     p.add_argument("--record", metavar="DIR", help="write the mission folder (with the tlog) under DIR")
@@ -75,7 +78,8 @@ async def _main(args: argparse.Namespace) -> int:
         cfg["web"]["port"] = args.port
     if args.record:
         cfg["record"]["dir"] = args.record
-    if args.video:
+    discover = not args.video and not cfg["video"].get("source")
+    if args.video and args.video != "none":
         cfg["video"]["source"] = args.video
     if args.zenoh:
         cfg["zenoh"]["connect"] = [args.zenoh]
@@ -99,6 +103,7 @@ async def _main(args: argparse.Namespace) -> int:
 
         extra.append(("duration", functools.partial(duration_stage, duration_s=args.duration)))
     station = bootstrap(cfg, status_line=True, tlog_path=args.tlog, web=not args.headless, extra_stages=extra,
+                        discover_video=discover,
                         truth=args.sim_truth)
     tlog = station.ctx.tlog_path or args.tlog
     await station.run()  # until Ctrl-C, the plan's end or the duration stage

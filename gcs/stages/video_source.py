@@ -73,3 +73,37 @@ async def discovered_video_stage(station) -> None:
 
 
 stage = video_source_stage
+
+
+async def default_video_stage(station, *, then=(), tries: int = 3) -> None:
+    """No `video.source` and no Zenoh video: ask the vehicle's MAVLink camera for its stream
+    (VIDEO_STREAM_INFORMATION) and, if it names one this station opens, open it and start `then`
+    (the perception stages, as (name, stage) pairs) - so a station with no camera loads no models.
+    A vehicle without a camera, or one whose stream is no URL, leaves the station without video and
+    says why in station.state.stats["video"]; asking again is `gcs fly --video mavlink`."""
+    from drivers.vehicle import VehicleError
+    from drivers.video import STREAM_SCHEMES
+
+    link = station.ctx.vehicle
+    while not getattr(link, "connected", False):
+        await asyncio.sleep(0.5)
+    uri, why = "", ""
+    for _ in range(tries):
+        try:
+            uri = await link.video_stream_uri()
+            break
+        except VehicleError as e:
+            why = str(e)
+            await asyncio.sleep(1.0)
+    if uri and not uri.startswith(STREAM_SCHEMES):
+        why, uri = f"the camera's stream {uri!r} is no RTSP/UDP/HTTP URL (a Zenoh camera: use --zenoh)", ""
+    if not uri:
+        log.info("video: none (%s); the station runs without video perception", why)
+        station.state.stats["video"] = {"source": "", "reason": why}
+        return
+    log.info("video: the camera's stream is %s (found over MAVLink)", uri)
+    station.cfg["video"]["source"] = uri
+    station.ctx.perception_mode = "real" if then else "none"
+    for name, stage in then:
+        station.start_stage(name, stage)
+    station.start_stage("video_source", video_source_stage)
