@@ -94,3 +94,37 @@ def test_the_station_uses_the_calibration_file(tmp_path):
     geo = geometry_from_config(load_config(overrides=[f"camera.calibration={path}"]))
     # the lens' distortion travels with the intrinsics, so the ground projection undistorts
     assert geo.geometry.intrinsics == dataclasses.replace(K, dist_coeffs=(-0.1,)) == geo.calibrated
+
+
+def test_calibrate_from_charuco_views_partial_ones_included(tmp_path):
+    from fusion.calibration import Charuco
+
+    board = Charuco((7, 5), 0.04, 0.03, "DICT_4X4_50")
+    # the same poses as the checkerboard's, plus views with part of the board out of the picture
+    from fusion.calibration import find_board, find_charuco
+
+    poses = POSES + [((0, 0, 0), (0.3, 0.0), 0.45), ((10, 20, 0), (-0.36, 0.1), 0.5)]
+    for i, (tilt, off, dist) in enumerate(poses):
+        img = render_board(K, tilt_deg=tilt, offset_m=off, distance_m=dist * 1.4, k1=-0.08, seed=i, charuco=board)
+        cv2.imwrite(str(tmp_path / f"view{i}.png"), img)
+        if i >= len(POSES):  # part of the board out of the picture: no checkerboard, but ChArUco corners
+            assert find_board(img, (6, 4)) is None and find_charuco(img, board.board()) is not None
+    out = tmp_path / "camera.json"
+    r = gcs("calibrate", str(tmp_path), "-o", str(out), "--charuco", "DICT_4X4_50", "--board", "7x5",
+            "--square", "0.04", "--marker", "0.03")
+    assert r.returncode == 0, r.stderr
+    assert f"{len(poses)} views" in r.stdout
+    c = load_calibration(out)
+    k = c.intrinsics
+    assert k.fx_px == pytest.approx(520.0, rel=0.02) and k.fy_px == pytest.approx(520.0, rel=0.02)
+    assert k.cx_px == pytest.approx(322.0, abs=6) and k.cy_px == pytest.approx(236.0, abs=6)
+    k1, k2, _, _, k3 = c.dist_coeffs[:5]
+    for rr in (0.3, 0.5):
+        assert 1 + k1 * rr**2 + k2 * rr**4 + k3 * rr**6 == pytest.approx(1 - 0.08 * rr**2, abs=0.005)
+    # a wrong dictionary finds no board; bad board settings are refused
+    r = gcs("calibrate", str(tmp_path), "-o", str(tmp_path / "x.json"), "--charuco", "DICT_6X6_250", "--square", "0.04")
+    assert r.returncode == 2 and "ChArUco board of 7x5 squares (DICT_6X6_250) was found in 0 of" in r.stderr
+    r = gcs("calibrate", str(tmp_path), "-o", str(tmp_path / "x.json"), "--charuco", "DICT_NOPE")
+    assert r.returncode == 2 and "unknown ArUco dictionary 'DICT_NOPE'" in r.stderr
+    r = gcs("calibrate", str(tmp_path), "-o", str(tmp_path / "x.json"), "--charuco", "DICT_4X4_50", "--marker", "0.05")
+    assert r.returncode == 2 and "must be smaller than the squares" in r.stderr

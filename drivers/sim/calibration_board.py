@@ -1,5 +1,5 @@
-"""The simulated camera's view of a printed checkerboard held in front of it, for `gcs calibrate`'s tests:
-a pinhole camera (no distortion, or the given radial k1) seeing a flat board at a pose."""
+"""The simulated camera's view of a printed checkerboard or ChArUco board held in front of it, for `gcs
+calibrate`'s tests: a pinhole camera (no distortion, or the given radial k1) seeing a flat board at a pose."""
 from __future__ import annotations
 
 import math
@@ -23,12 +23,19 @@ def board_texture(board: tuple[int, int], px_per_square: int = 40) -> np.ndarray
 
 def render_board(k: CameraIntrinsics, *, board: tuple[int, int] = (9, 6), square_m: float = 0.025,
                  distance_m: float = 0.5, tilt_deg: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 offset_m: tuple[float, float] = (0.0, 0.0), k1: float = 0.0, seed: int = 0) -> np.ndarray:
-    """BGR view of the board (centred at offset, distance_m ahead, tilted about x, y, z), grey background."""
+                 offset_m: tuple[float, float] = (0.0, 0.0), k1: float = 0.0, seed: int = 0,
+                 charuco=None) -> np.ndarray:
+    """BGR view of the board (centred at offset, distance_m ahead, tilted about x, y, z), grey background.
+    With `charuco` (fusion.calibration.Charuco) that board, printed with a square's white margin."""
     import cv2
 
     ppsq = 40
-    tex = board_texture(board, ppsq)
+    if charuco is not None:
+        cols, rows = charuco.squares
+        square_m = charuco.square_m
+        tex = charuco.board().generateImage(((cols + 2) * ppsq, (rows + 2) * ppsq), marginSize=ppsq)
+    else:
+        tex = board_texture(board, ppsq)
     m_per_px = square_m / ppsq
     ax, ay, az = (math.radians(a) for a in tilt_deg)
     rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
