@@ -13,7 +13,11 @@ link (the MAVSDK driver's tap hands them over on its reader thread) and feeds a
   terrain data): the vehicle's height above the ground, which sets the ground plane while fresh
   (fusion/camera_pose.py); a reading outside the sensor's own range or flagged invalid gives none;
 - CAMERA_INFORMATION (lens, sensor, resolution) and CAMERA_FOV_STATUS (the field of view, which
-  follows the zoom): intrinsics, unless a calibration file gave them.
+  follows the zoom): intrinsics, unless a calibration file gave them;
+- CAMERA_SETTINGS' zoomLevel (percent of the zoom range) scales the focal length of those (or of
+  the calibration, taken at the wide end) linearly from 1x to `zoom_ratio`x - only with
+  `camera.zoom_ratio` > 1 set, since MAVLink does not say the lens' range, and only while no
+  CAMERA_FOV_STATUS (which says the field of view itself) has come.
 
 Sample times are the sender's `time_boot_ms` mapped onto the station clock per component (the
 smallest arrival-minus-boot offset seen: the least delayed packet), so a burst of packets that queued
@@ -22,6 +26,7 @@ per kind and component every `LOG_EVERY_S` (counted in `refused`), and gives no 
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -68,7 +73,7 @@ class TelemetryGeometry:
     from the station's video path."""
 
     def __init__(self, settings: GeometrySettings | None = None, *,
-                 intrinsics: CameraIntrinsics | None = None, clock=None) -> None:
+                 intrinsics: CameraIntrinsics | None = None, clock=None, zoom_ratio: float = 1.0) -> None:
         self.geometry = CameraGeometry(settings)
         self.calibrated = intrinsics  # a calibration file's intrinsics win over the camera's word
         self.geometry.intrinsics = intrinsics
@@ -77,6 +82,12 @@ class TelemetryGeometry:
         self._boot: dict[tuple[int, int], SenderClock] = {}
         self._quaternion_seen = False
         self._camera_info: tuple[float, float, float, int, int] | None = None
+        if not (math.isfinite(zoom_ratio) and 1.0 <= zoom_ratio <= 200.0):
+            raise ValueError(f"camera.zoom_ratio must be between 1 and 200, got {zoom_ratio:g}")
+        self.zoom_ratio = zoom_ratio
+        self.zoom_level: float | None = None  # percent, from CAMERA_SETTINGS
+        self._wide = intrinsics  # the intrinsics at zoom 0 (the calibration's, or CAMERA_INFORMATION's)
+        self._fov_seen = False
         self.refused: dict[str, int] = {}
         self._logged: dict[tuple[str, int, int, str], float] = {}
         self.counts: dict[str, int] = {}
@@ -206,7 +217,8 @@ class TelemetryGeometry:
             return self._refuse(msg, f"no usable lens/sensor/resolution {info}", arrival_s)
         self._camera_info = info
         if self.calibrated is None:
-            self.geometry.intrinsics = k
+            self._wide = k
+            self.geometry.intrinsics = self._zoomed(k)
 
     def _fov(self, msg: Any, arrival_s: float) -> None:
         hfov = msg.hfov
@@ -214,7 +226,24 @@ class TelemetryGeometry:
             return self._refuse(msg, f"horizontal field of view {hfov} deg out of range", arrival_s)
         if self.calibrated is None and self.geometry.intrinsics is not None:
             k = self.geometry.intrinsics
+            self._fov_seen = True
             self.geometry.intrinsics = CameraIntrinsics.from_hfov(k.width_px, k.height_px, hfov)
+
+    def _zoomed(self, k: CameraIntrinsics) -> CameraIntrinsics:
+        if self.zoom_ratio <= 1.0 or self.zoom_level is None:
+            return k
+        s = 1.0 + (self.zoom_ratio - 1.0) * self.zoom_level / 100.0
+        return dataclasses.replace(k, fx_px=k.fx_px * s, fy_px=k.fy_px * s)
+
+    def _settings(self, msg: Any, arrival_s: float) -> None:
+        z = msg.zoomLevel
+        if not math.isfinite(z):
+            return  # the camera does not know its zoom (MAVLink's NaN)
+        if not 0.0 <= z <= 100.0:
+            return self._refuse(msg, f"zoom level {z}% out of range", arrival_s)
+        self.zoom_level = float(z)
+        if self.zoom_ratio > 1.0 and self._wide is not None and not self._fov_seen:
+            self.geometry.intrinsics = self._zoomed(self._wide)
 
     # ------------------------------------------------------------------ out
 
@@ -245,6 +274,7 @@ _HANDLERS = {
     "DISTANCE_SENSOR": TelemetryGeometry._distance,
     "TERRAIN_REPORT": TelemetryGeometry._terrain,
     "CAMERA_FOV_STATUS": TelemetryGeometry._fov,
+    "CAMERA_SETTINGS": TelemetryGeometry._settings,
 }
 
 
@@ -265,7 +295,8 @@ def geometry_from_config(cfg: dict) -> TelemetryGeometry:
 
     path = cfg.get("camera", {}).get("calibration", "")
     intrinsics = load_calibration(path).intrinsics if path else None
-    return TelemetryGeometry(settings_from_config(cfg), intrinsics=intrinsics)
+    return TelemetryGeometry(settings_from_config(cfg), intrinsics=intrinsics,
+                             zoom_ratio=float(cfg.get("camera", {}).get("zoom_ratio", 1.0)))
 
 
 class MavlinkPoseListener:

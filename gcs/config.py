@@ -84,7 +84,8 @@ class CameraSection(_Section):
     # "fixed" (on the body at mount_pitch_deg/mount_yaw_deg); mount_up_m: camera above the
     # autopilot's position; calibration: an OpenCV YAML/JSON camera matrix (else
     # CAMERA_INFORMATION); max_gap_s/max_hold_s: how far telemetry is interpolated across a gap /
-    # held past its newest sample before there is no pose
+    # held past its newest sample before there is no pose; zoom_ratio: the lens' optical zoom (e.g.
+    # 30 for 30x), so CAMERA_SETTINGS' zoom level scales the focal length (1: the level is ignored)
     mount: Literal["gimbal", "fixed"] = "gimbal"
     mount_pitch_deg: Annotated[float, Meta(ge=-180, le=180)] = -90.0
     mount_yaw_deg: Annotated[float, Meta(ge=-360, le=360)] = 0.0
@@ -92,6 +93,7 @@ class CameraSection(_Section):
     calibration: str = ""
     max_gap_s: Seconds = 1.0
     max_hold_s: Seconds = 0.25
+    zoom_ratio: Annotated[float, Meta(ge=1, le=200)] = 1.0
 
 
 class WebSection(_Section):

@@ -174,3 +174,32 @@ def test_terrain_report_sets_the_ground_and_a_rangefinder_wins_over_it(caplog):
     assert geo.counts == {**geo.counts, "range_out": 2, "range_not_down": 1}
     assert geo.refused == {"DISTANCE_SENSOR": 1, "TERRAIN_REPORT": 1}
     assert "range limits 500..100 cm" in caplog.text and "height above terrain nan" in caplog.text
+
+
+def test_zoom_from_camera_settings_scales_the_focal_length(caplog):
+    import math
+
+    geo = TelemetryGeometry(zoom_ratio=10.0)
+    info = _msg("camera_information", 0, [0] * 32, [0] * 32, 1, 4.406, 6.17, 3.47, 1280, 720, 0, 0, 0, b"", 154,
+                comp=100)
+    geo.on_message(info, 0.0)
+    wide = geo.geometry.intrinsics.fx_px
+    geo.on_message(_msg("camera_settings", 0, 0, 50.0, float("nan"), comp=100), 0.1)
+    assert geo.geometry.intrinsics.fx_px == pytest.approx(wide * 5.5)  # half way from 1x to 10x
+    geo.on_message(_msg("camera_settings", 0, 0, float("nan"), float("nan"), comp=100), 0.2)
+    assert geo.geometry.intrinsics.fx_px == pytest.approx(wide * 5.5)  # "not known": the last word holds
+    with caplog.at_level(logging.WARNING, logger="drivers.vehicle_pose"):
+        geo.on_message(_msg("camera_settings", 0, 0, 250.0, float("nan"), comp=100), 0.3)
+    assert geo.refused == {"CAMERA_SETTINGS": 1} and "zoom level 250.0% out of range" in caplog.text
+    # a camera that says its field of view: that wins over the zoom's guess
+    geo.on_message(_msg("camera_fov_status", 0, 0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 20.0, 11.4, comp=100), 0.4)
+    fov_fx = 640 / math.tan(math.radians(10.0))
+    geo.on_message(_msg("camera_settings", 0, 0, 0.0, float("nan"), comp=100), 0.5)
+    assert geo.geometry.intrinsics.fx_px == pytest.approx(fov_fx)
+    # without a zoom ratio (the default) the zoom level is no focal length
+    plain = TelemetryGeometry()
+    plain.on_message(info, 0.0)
+    plain.on_message(_msg("camera_settings", 0, 0, 50.0, float("nan"), comp=100), 0.1)
+    assert plain.geometry.intrinsics.fx_px == pytest.approx(wide)
+    with pytest.raises(ValueError, match="zoom_ratio must be between 1 and 200"):
+        TelemetryGeometry(zoom_ratio=0.5)

@@ -36,7 +36,8 @@ class CameraComponent:
                 0, flags, 0, b"", GIMBAL_COMP))
             self._camera_message(mavlink.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION)  # MAVSDK does not ask for it
         elif msg_id == mavlink.MAVLINK_MSG_ID_CAMERA_SETTINGS:
-            self._send(cam, cam.mav.camera_settings_encode(ms, mavlink.CAMERA_MODE_IMAGE, 1.0, float("nan")))
+            self._send(cam, cam.mav.camera_settings_encode(ms, mavlink.CAMERA_MODE_IMAGE, self.zoom_level,
+                                                           float("nan")))
         elif msg_id == mavlink.MAVLINK_MSG_ID_STORAGE_INFORMATION:
             self._send(cam, cam.mav.storage_information_encode(
                 ms, 1, 1, mavlink.STORAGE_STATUS_READY, 64000.0, 1000.0 + self.image_index * 4, 63000.0, 90.0, 40.0))

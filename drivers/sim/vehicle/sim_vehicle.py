@@ -99,6 +99,7 @@ class SimVehicle(FlightModel, Telemetry, AutopilotCommands, MissionProtocol, Par
         # under home (a take-off from a roof)
         self.rangefinder_max_m: float | None = None
         self.field_below_home_m = 0.0
+        self.zoom_level = 0.0  # CAMERA_SETTINGS' percent of the zoom range (the rendered camera does not zoom)
         self.faults = Faults()
         self._param_overrides = check_overrides(params)
         self.params: dict[str, list] = self._default_params()
