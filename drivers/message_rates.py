@@ -21,6 +21,9 @@ CMD_SET_MESSAGE_INTERVAL = 511
 # message id -> (name, Hz)
 WANTED_HZ = {31: ("ATTITUDE_QUATERNION", 50.0), 33: ("GLOBAL_POSITION_INT", 10.0),
              285: ("GIMBAL_DEVICE_ATTITUDE_STATUS", 10.0)}
+# a component id of its own (MAV_COMP_ID_USER1), so the answers to MAVSDK's own SET_MESSAGE_INTERVALs
+# (it asks for streams too, as component 190) are not taken for ours
+SOURCE_COMPONENT = 25
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed"}
 
 
@@ -28,19 +31,21 @@ class RateRequests:
     """Sends the requests through `send(bytes)` as (system, component) `source`; `on_message` takes
     the link's parsed messages (the reader thread) to see the COMMAND_ACKs."""
 
-    def __init__(self, send, *, source: tuple[int, int] = (245, 190), wanted=None) -> None:
+    def __init__(self, send, *, source: tuple[int, int] = (245, SOURCE_COMPONENT), wanted=None) -> None:
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink.dialects.v20 import common as mavlink
 
         self._send = send
         self._mav = mavlink.MAVLink(None, srcSystem=source[0], srcComponent=source[1])
+        self.source = source
         self.wanted = dict(WANTED_HZ if wanted is None else wanted)
         self.answers: dict[str, str] = {}
         self._ack: int | None = None
         self._acked = threading.Event()
 
     def on_message(self, msg) -> None:
-        if msg.get_type() == "COMMAND_ACK" and msg.command == CMD_SET_MESSAGE_INTERVAL:
+        if (msg.get_type() == "COMMAND_ACK" and msg.command == CMD_SET_MESSAGE_INTERVAL
+                and (msg.target_system, msg.target_component) in (self.source, (0, 0))):  # (0, 0): MAVLink 1
             self._ack = msg.result
             self._acked.set()
 

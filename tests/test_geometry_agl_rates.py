@@ -87,10 +87,10 @@ def test_a_vehicle_that_refuses_is_reported_and_the_pose_still_comes(caplog):
         p.close()
 
 
-def test_sim_refuses_a_stream_it_does_not_have_and_a_bad_interval():
+def test_sim_refuses_a_bad_interval_and_leaves_streams_it_lacks_alone():
     sim = SimVehicle("udpin://127.0.0.1:0")
     try:
-        assert not sim.intervals.set(0, 1e5)  # HEARTBEAT: not a stream one sets the rate of here
+        assert sim.intervals.set(0, 1e5) and 0 not in sim.intervals.requested_s  # HEARTBEAT: not set here
         assert not sim.intervals.set(ATT_Q, -5)
         assert not sim.intervals.set(float("nan"), 1e5)
         assert sim.intervals.set(ATT_Q, -1) and sim.intervals.period_s(ATT_Q) is None  # stopped

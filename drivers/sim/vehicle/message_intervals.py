@@ -19,11 +19,14 @@ class MessageIntervals:
         return self.defaults_s.get(msg_id)
 
     def set(self, msg_id: float, interval_us: float) -> bool:
-        """The command's params 1 and 2; False (the command is denied) for a stream this vehicle does
-        not have or an interval that is no interval."""
-        if not (math.isfinite(msg_id) and math.isfinite(interval_us)) or int(msg_id) not in self.defaults_s:
+        """The command's params 1 and 2; False (the command is denied) for values that are no message
+        id or no interval. A message this simulation does not stream is accepted and left alone (the
+        simulated PX4 always did: MAVSDK asks for streams of its own)."""
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)) or not 0 <= msg_id < 2 ** 24:
             return False
         mid = int(msg_id)
+        if mid not in self.defaults_s:
+            return interval_us >= -1
         if interval_us == 0:
             self.requested_s.pop(mid, None)
         elif interval_us == -1:
