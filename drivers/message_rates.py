@@ -49,20 +49,42 @@ class RateRequests:
             self._ack = msg.result
             self._acked.set()
 
+    def _ask(self, target: tuple[int, int], msg_id: int, hz: float) -> None:
+        self._acked.clear()
+        self._send(self._mav.command_long_encode(
+            target[0], target[1], CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0).pack(self._mav))
+
+    def _answered(self, name: str, hz: float, answer: str) -> None:
+        self.answers[name] = answer
+        if answer != "accepted":
+            log.warning("the autopilot did not set %s to %g Hz (%s): the camera pose uses the rate it sends",
+                        name, hz, answer)
+
     async def request(self, target: tuple[int, int], *, tries: int = 3, timeout_s: float = 1.0) -> dict[str, str]:
+        loop = asyncio.get_running_loop()
         for msg_id, (name, hz) in self.wanted.items():
             answer = "no answer"
             for _ in range(tries):
-                self._acked.clear()
-                self._send(self._mav.command_long_encode(
-                    target[0], target[1], CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0).pack(self._mav))
-                loop = asyncio.get_running_loop()
+                self._ask(target, msg_id, hz)
                 if await loop.run_in_executor(None, self._acked.wait, timeout_s):
                     answer = _RESULTS.get(self._ack, f"result {self._ack}")
                     if self._ack != 1:  # temporarily rejected: ask again
                         break
-            self.answers[name] = answer
-            if answer != "accepted":
-                log.warning("the autopilot did not set %s to %g Hz (%s): the camera pose uses the rate it sends",
-                            name, hz, answer)
+            self._answered(name, hz, answer)
+        return self.answers
+
+    def request_blocking(self, target: tuple[int, int], *, tries: int = 3, timeout_s: float = 1.0,
+                         stop: threading.Event | None = None) -> dict[str, str]:
+        """`request` for a thread of its own (the relay's listener); `stop` ends it early."""
+        for msg_id, (name, hz) in self.wanted.items():
+            answer = "no answer"
+            for _ in range(tries):
+                if stop is not None and stop.is_set():
+                    return self.answers
+                self._ask(target, msg_id, hz)
+                if self._acked.wait(timeout_s):
+                    answer = _RESULTS.get(self._ack, f"result {self._ack}")
+                    if self._ack != 1:
+                        break
+            self._answered(name, hz, answer)
         return self.answers

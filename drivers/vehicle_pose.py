@@ -303,7 +303,8 @@ class MavlinkPoseListener:
     """The vehicle's camera geometry from a MAVLink connection of its own (a companion computer on a
     MAVLink router's port): no MAVSDK, only listening, plus what a listener must send to be heard -
     a heartbeat a second (an onboard computer's) and, until the camera has answered,
-    REQUEST_MESSAGE(CAMERA_INFORMATION) every 2 s."""
+    REQUEST_MESSAGE(CAMERA_INFORMATION) every 2 s; once, the telemetry rates the pose needs
+    (drivers/message_rates.py, as this listener's own component)."""
 
     def __init__(self, url: str, geometry: TelemetryGeometry | None = None, *, clock=None,
                  system_id: int = 1, component_id: int = 191) -> None:
@@ -319,6 +320,7 @@ class MavlinkPoseListener:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.messages = 0
+        self.rate_requests = None
 
     def start(self) -> "MavlinkPoseListener":
         import os
@@ -329,6 +331,9 @@ class MavlinkPoseListener:
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
         self._mav = mavlink.MAVLink(None, srcSystem=self._sysid, srcComponent=self._compid)
+        from drivers.message_rates import RateRequests
+
+        self.rate_requests = RateRequests(self.transport.send, source=(self._sysid, self._compid))
         self.transport.open()
         self._thread = threading.Thread(target=self._announce, name="pose-listener", daemon=True)
         self._thread.start()
@@ -344,11 +349,13 @@ class MavlinkPoseListener:
             if m.get_type() != "BAD_DATA":
                 self.messages += 1
                 self.geometry.on_message(m, now)
+                self.rate_requests.on_message(m)
 
     def _announce(self) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         n = 0
+        rates = None
         while not self._stop.is_set():
             self.transport.send(self._mav.heartbeat_encode(
                 mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -359,6 +366,11 @@ class MavlinkPoseListener:
                     mavlink.MAVLINK_MSG_ID_CAMERA_INFORMATION,
                     0, 0, 0, 0, 0, 0).pack(self._mav))
             n += 1
+            if rates is None and self.geometry.system_id is not None:  # the vehicle has spoken: ask it
+                rates = threading.Thread(target=self.rate_requests.request_blocking, name="pose-listener-rates",
+                                         args=((self.geometry.system_id, 1),), kwargs={"stop": self._stop},
+                                         daemon=True)
+                rates.start()
             self._stop.wait(1.0)
 
     def locate(self, t_s: float, **kw) -> tuple[CameraPose | None, str]:

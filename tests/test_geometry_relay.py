@@ -63,3 +63,19 @@ def test_relay_refuses_a_bad_mavlink_url():
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "relay", "--rtsp", "x.avi", "--mavlink", "bogus://1",
                         "--zenoh", free_tcp_endpoint()], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unsupported connection URL 'bogus://1'" in r.stderr
+
+
+def test_the_relays_listener_asks_for_the_rates_and_the_vehicle_honours_them():
+    from _vehicle_harness import wait_until
+    from drivers.vehicle_pose import MavlinkPoseListener
+
+    sim = SimVehicle("udpin://127.0.0.1:0").start()
+    listener = MavlinkPoseListener(f"udpout://127.0.0.1:{sim.port}").start()
+    try:
+        answers = wait_until(lambda: len(listener.rate_requests.answers) == 3 and listener.rate_requests.answers,
+                             "the answers to the listener's SET_MESSAGE_INTERVAL")
+        assert set(answers.values()) == {"accepted"}
+        assert sim.intervals.requested_s == {31: pytest.approx(0.02), 33: pytest.approx(0.1), 285: pytest.approx(0.1)}
+    finally:
+        listener.close()
+        sim.stop()
