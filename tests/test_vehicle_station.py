@@ -197,3 +197,28 @@ def test_uploaded_mission_is_shown_on_the_map(st):
     st.intent("mission_upload", path="/nonexistent.plan")
     wait_until(lambda: any(a.kind == "command_failed" and "plan file not found" in a.message for a in st.alerts),
                "a clear failure for a missing plan")
+
+
+def test_follow_aims_at_the_ground_the_person_was_placed_on(st):
+    import numpy as np
+
+    from fusion.types import CameraPose, Frame, TrackSnapshot
+
+    person = TrackSnapshot("t1", (0.0, 0.0, 1.0, 1.0), 0.9, 5, 5, 0, None, (6.0, 8.0))
+    # a rangefinder put the field 3 m below home (a take-off from a roof): the ROI goes there, not to home's plane
+    cam = CameraPose(0.0, 0.0, 0.0, 10.0, 0.0, -45.0, 0.0, None, None, -3.0)
+    frame = Frame(1, 0.0, 0.0, np.zeros((4, 4, 3), np.uint8), cam)
+
+    def setup(tracks, frame):
+        st.station.state.tracks, st.station.state.frame = tracks, frame
+
+    st.lt.call(setup, [person], frame)
+    try:
+        st.intent("follow", track_id="t1")
+        wait_until(lambda: st.sim.roi is not None, "the follow's ROI", show=lambda: st.kinds())
+        e, n, u = st.sim.roi
+        assert (e, n) == (pytest.approx(6.0, abs=0.05), pytest.approx(8.0, abs=0.05))
+        assert u == pytest.approx(-3.0, abs=0.05)
+    finally:
+        st.intent("follow", track_id="")
+        st.lt.call(setup, [], None)

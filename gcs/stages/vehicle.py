@@ -289,8 +289,11 @@ async def _follow_loop(station: "Station", link: VehicleLink, period_s: float = 
             continue
         try:
             await _gimbal_control(station, link)
+            cam = getattr(station.state.frame, "camera", None)  # the ground the track was placed on
             await link.point_gimbal_at(*_target(station, {"east_m": track.ground_en_m[0],
-                                                          "north_m": track.ground_en_m[1]}, altitude="ground"))
+                                                          "north_m": track.ground_en_m[1],
+                                                          "relative_altitude_m": cam.ground_up_m if cam else 0.0},
+                                                altitude="ground"))
         except VehicleError as e:
             log.info("follow: %s", e)
 
