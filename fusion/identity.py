@@ -28,6 +28,7 @@ METHODS: dict[str, str] = {
     "aerotag": "fusion.methods.aerotag:AeroTagMatcher",
     "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
     "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
+    "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",
 }

@@ -1,0 +1,176 @@
+"""`pairwise`: a plain per-pair log-likelihood ratio, summed over time, and a Hungarian per step.
+
+For every (track, watch) pair the matcher sums, step by step, the log-likelihood ratio of "the track
+wears the watch" (one person, seen by both sides) against "independent" (two people):
+
+- Postures. Each side reports posterior probabilities over POSTURES (a hard label is one-hot) through
+  its own confusion matrix C (rows: true posture, columns: label; `video_error`, `watch_error` spread
+  evenly over the wrong labels). With class prior pi, the step's ratio is
+      sum_x pi(x) e_v(x) e_w(x) / ((sum_x pi(x) e_v(x)) (sum_x pi(x) e_w(x))),  e = C (p / pi),
+  the soft posterior counting as virtual evidence. A confusion on either side bounds the ratio, so one
+  wrong label is a bounded cost, not a veto.
+- Clock. The watch's clock lag is a hidden state on a grid, filtered per pair and marginalised (the
+  lag model and the coarse per-watch offset from arrival times are aerotag's).
+- Motion, where both sides have it: a walking track's direction of travel against the watch's compass
+  (aerotag's von Mises ratio, tempered), and stop/start: the track moving or still on the ground
+  against the watch's linear acceleration above or below `still_acc_m_s2`, as a 2 x 2 table with
+  `motion_error` errors per side.
+
+Unlike aerotag, nothing caps how far a pair falls behind: a long shared posture adds the same to every
+pair standing together and the right pair keeps the lead its disagreements earned. Evidence is carried
+to a new track only when it continues one that vanished (the same linking as aerotag, at full weight).
+
+Assignment: one Hungarian problem per step over the step's tracks and the watches heard recently,
+each track with its own *unknown* option worth max(`tag_threshold_nats`, log(n p / (1 - p))) (n watches
+heard, p = `no_watch_prior`): the bystander hypothesis. A watch claims at most one track; a watch not
+heard for `watch_timeout_s` is not offered, so it claims nobody.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fusion.identity import WatchObs
+from fusion.methods.aerotag import _NP, AeroTagMatcher, _matmul
+
+
+def _confusion(error: float) -> np.ndarray:
+    c = np.full((_NP, _NP), error / (_NP - 1))
+    np.fill_diagonal(c, 1.0 - error)
+    return c
+
+
+class PairwiseMatcher(AeroTagMatcher):
+    name = "pairwise"
+
+    def __init__(self, *, video_error: float = 0.2, watch_error: float = 0.2, tag_threshold_nats: float = 3.0,
+                 inherit_weight: float = 1.0, motion_error: float = 0.25, still_acc_m_s2: float = 0.5,
+                 motion_weight: float = 0.3, moving_m_s: float = 0.4, **kw) -> None:
+        for name, v in (("video_error", video_error), ("watch_error", watch_error)):
+            if not 0 < v < 1 - 1.0 / _NP:  # beyond, a label would say more about the wrong postures
+                raise ValueError(f"{name} must be in (0, {1 - 1.0 / _NP:.2f})")
+        if not 0 < motion_error < 0.5:
+            raise ValueError("motion_error must be in (0, 0.5)")
+        if still_acc_m_s2 <= 0 or motion_weight < 0:
+            raise ValueError("still_acc_m_s2 must be > 0 and motion_weight >= 0")
+        super().__init__(tag_threshold_nats=tag_threshold_nats, inherit_weight=inherit_weight,
+                         moving_m_s=moving_m_s, **kw)
+        self.Cv, self.Cw = _confusion(video_error), _confusion(watch_error)
+        self.still_acc = float(still_acc_m_s2)
+        self.motion_weight = float(motion_weight)
+        # stop/start: P(both sides say "moving" or "still" alike) under one person and under two
+        self._motion_err = float(motion_error)
+        self._acc: dict[str, tuple[list[float], list[float]]] = {}  # watch -> (times, acc_lin)
+
+    # ------------------------------------------------------------ input
+    def add_watch(self, obs: WatchObs) -> None:
+        if obs.acc_lin_m_s2 is not None and not (math.isfinite(obs.acc_lin_m_s2) and obs.acc_lin_m_s2 >= 0):
+            raise ValueError(f"watch {obs.watch_id}: acc_lin_m_s2 must be a finite number >= 0")
+        super().add_watch(obs)
+        if obs.acc_lin_m_s2 is not None:
+            ts, vs = self._acc.setdefault(obs.watch_id, ([], []))
+            if ts and obs.t_s < ts[-1]:
+                i = int(np.searchsorted(ts, obs.t_s, side="right"))
+                ts.insert(i, obs.t_s)
+                vs.insert(i, obs.acc_lin_m_s2)
+            else:
+                ts.append(obs.t_s)
+                vs.append(obs.acc_lin_m_s2)
+            if len(ts) > 4096:  # older than anything that still settles
+                del ts[:2048], vs[:2048]
+
+    # ------------------------------------------------------------ evidence
+    def _posture_lr(self, pvn: np.ndarray, pw: np.ndarray) -> np.ndarray:
+        """(a, W, L) posture likelihood ratios; pvn (a, P) video posteriors over the prior pi."""
+        pi = self._prior_sum / self._prior_sum.sum()
+        nw, nl = pw.shape[:2]
+        ev = np.nan_to_num(pvn) @ self.Cv.T  # (a, P): p(video says | true x), up to a constant
+        pwf = pw.reshape(nw * nl, _NP + 1)[:, :_NP]
+        miss_w = np.isnan(pwf[:, 0])
+        ew = (np.nan_to_num(pwf) / pi) @ self.Cw.T  # (W L, P)
+        num = _matmul(ev * pi, ew.T)  # (a, W L)
+        den = (ev @ pi)[:, None] * (ew @ pi)[None, :]
+        lr = num / np.maximum(den, 1e-300)
+        lr[:, miss_w] = 1.0
+        miss_v = np.isnan(pvn[:, 0])
+        if miss_v.any():
+            lr[miss_v] = 1.0
+        return lr.reshape(len(pvn), nw, nl)
+
+    def _motion_log_lr(self, t_s: float, step, lag_cells: np.ndarray) -> np.ndarray:
+        """(a, W) stop/start log-likelihood ratios (0 where either side cannot tell)."""
+        a, nw = len(step), len(self._ids)
+        out = np.zeros((a, nw))
+        if not self._acc or self.motion_weight == 0:
+            return out
+        speed = np.array([self._speed(o.track_id, t_s) for o in step])
+        has_v = np.isfinite(speed)
+        if not has_v.any():
+            return out
+        mv = speed > self.moving_m_s
+        lags = self.lags[lag_cells]  # (a, W)
+        e = self._motion_err
+        agree = math.log(((1 - e) ** 2 + e ** 2) / 0.5)  # vs independent sides at a 50/50 split
+        disagree = math.log((2 * e * (1 - e)) / 0.5)
+        for w, wid in enumerate(self._ids):
+            series = self._acc.get(wid)
+            if series is None:
+                continue
+            ts = np.asarray(series[0])
+            if not len(ts):
+                continue
+            q = t_s + lags[:, w] + self._store.offset[w]
+            i = np.clip(np.searchsorted(ts, q), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(a, int)
+            j = np.where(np.abs(ts[i - 1] - q) < np.abs(ts[i] - q), i - 1, i) if len(ts) > 1 else i
+            ok = (np.abs(ts[j] - q) <= self.watch_tolerance_s) & has_v
+            mw = np.asarray(series[1])[j] > self.still_acc
+            out[ok, w] = np.where(mw[ok] == mv[ok], agree, disagree)
+        return self.motion_weight * out
+
+    def _speed(self, track_id: str, t_s: float) -> float:
+        h = self.tracks[track_id].en_history
+        if len(h) < 2:
+            return math.nan
+        k = len(h) - 1
+        while k > 0 and h[k][0] > t_s + 1e-9:
+            k -= 1
+        j = k
+        while j > 0 and h[j - 1][0] >= t_s - self.heading_span_s - 1e-9:
+            j -= 1
+        if k == j or abs(h[k][0] - t_s) > 0.6:
+            return math.nan
+        dt = h[k][0] - h[j][0]
+        return math.hypot(h[k][1] - h[j][1], h[k][2] - h[j][2]) / dt if dt > 0 else math.nan
+
+    def _update_evidence(self, t_s, step, rows, pv) -> None:
+        pi = self._prior_sum / self._prior_sum.sum()
+        pw = self._watch_vectors(t_s)
+        lr = self._step_lr(step, rows, pv, pw, pi)
+        dt = np.array([t_s - self._last_settle.get(o.track_id, t_s - self.evidence_step_s) for o in step])
+        w = np.clip(dt / self.evidence_step_s, 0.05, 1.0)
+        for o in step:
+            self._last_settle[o.track_id] = t_s
+        if (w < 1.0).any():
+            lr **= w[:, None, None]
+        sel = self._as_index(rows)
+        a = self.A[sel]
+        nl = a.shape[-1]
+        post = _matmul(a.reshape(-1, nl), self._T)
+        post *= lr.reshape(-1, nl)
+        z = post @ self._ones
+        self.A[sel] = (post / z[:, None]).reshape(a.shape)
+        logz = np.log(z).reshape(a.shape[:2])
+        lag_cells = self._lag_map[sel]
+        moving, hv = self._moving(t_s, step)
+        if len(moving):
+            hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
+            logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
+        logz += w[:, None] * self._motion_log_lr(t_s, step, lag_cells)
+        self._lag_map[sel] = self.A[sel].argmax(axis=-1)
+        self.C[sel] += logz
+
+    def _unknown_nats(self, n_watches: int) -> float:
+        p = self.no_watch_prior
+        base = -math.inf if p is None else math.log(max(n_watches, 1) * p / (1.0 - p))
+        return max(self.tag_nats, base)
