@@ -16,7 +16,9 @@ wears the watch" (one person, seen by both sides) against "independent" (two peo
   against the watch's linear acceleration above or below `still_acc_m_s2`, as a 2 x 2 table with
   `motion_error` errors per side.
 
-Unlike aerotag, nothing caps how far a pair falls behind: a long shared posture adds the same to every
+Identity switches: within `near_m` of another track, a track's pair may take over that track's
+pair's evidence less `swap_nats` (the tracker swapped their ids). Elsewhere, unlike aerotag, nothing
+caps how far a pair falls behind: a long shared posture adds the same to every
 pair standing together and the right pair keeps the lead its disagreements earned. Evidence is carried
 to a new track only when it continues one that vanished (the same linking as aerotag, at full weight).
 
@@ -46,7 +48,8 @@ class PairwiseMatcher(AeroTagMatcher):
 
     def __init__(self, *, video_error: float = 0.2, watch_error: float = 0.2, tag_threshold_nats: float = 3.0,
                  inherit_weight: float = 1.0, motion_error: float = 0.25, still_acc_m_s2: float = 0.5,
-                 motion_weight: float = 0.3, moving_m_s: float = 0.4, **kw) -> None:
+                 motion_weight: float = 0.3, moving_m_s: float = 0.4, swap_nats: float | None = 4.0,
+                 far_switch_nats: float | None = None, memory_s: float | None = 150.0, **kw) -> None:
         for name, v in (("video_error", video_error), ("watch_error", watch_error)):
             if not 0 < v < 1 - 1.0 / _NP:  # beyond, a label would say more about the wrong postures
                 raise ValueError(f"{name} must be in (0, {1 - 1.0 / _NP:.2f})")
@@ -57,6 +60,11 @@ class PairwiseMatcher(AeroTagMatcher):
         super().__init__(tag_threshold_nats=tag_threshold_nats, inherit_weight=inherit_weight,
                          moving_m_s=moving_m_s, **kw)
         self.Cv, self.Cw = _confusion(video_error), _confusion(watch_error)
+        self.swap_nats = None if swap_nats is None else float(swap_nats)
+        if memory_s is not None and memory_s <= 0:
+            raise ValueError("memory_s must be > 0 (or None: never forget)")
+        self.memory_s = None if memory_s is None else float(memory_s)
+        self.far_switch_nats = None if far_switch_nats is None else float(far_switch_nats)
         self.still_acc = float(still_acc_m_s2)
         self.motion_weight = float(motion_weight)
         # stop/start: P(both sides say "moving" or "still" alike) under one person and under two
@@ -168,7 +176,23 @@ class PairwiseMatcher(AeroTagMatcher):
             logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
         logz += w[:, None] * self._motion_log_lr(t_s, step, lag_cells)
         self._lag_map[sel] = self.A[sel].argmax(axis=-1)
-        self.C[sel] += logz
+        prev = self.C[sel]
+        if self.swap_nats is not None:
+            # trackers swap ids where people meet: near another track, a track may since have taken
+            # over that track's person, at a price; far from everyone, nothing caps a pair's deficit
+            i, j = self._near_pairs(step)
+            if len(i):
+                prev = prev.copy()
+                np.maximum.at(prev, i, prev[j] - self.swap_nats)
+        if self.far_switch_nats is not None:
+            # a swap unseen (no positions) or far: dear enough that a long shared posture cannot pay it
+            best = prev.max(axis=1, initial=0.0)
+            prev = np.maximum(prev, (best - self.far_switch_nats)[:, None])
+        if self.memory_s is not None:
+            # old evidence fades (time constant memory_s): a swap the tracker made unseen is undone
+            # within minutes, while a shared posture still adds alike to every pair that shares it
+            prev = prev * np.exp(-w * self.evidence_step_s / self.memory_s)[:, None]
+        self.C[sel] = prev + logz
 
     def _unknown_nats(self, n_watches: int) -> float:
         p = self.no_watch_prior
