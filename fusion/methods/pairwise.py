@@ -20,7 +20,7 @@ Identity switches: within `near_m` of another track, a track's pair may take ove
 pair's evidence less `swap_nats` (the tracker swapped their ids). Elsewhere, unlike aerotag, nothing
 caps how far a pair falls behind: a long shared posture adds the same to every
 pair standing together and the right pair keeps the lead its disagreements earned. Evidence is carried
-to a new track only when it continues one that vanished (the same linking as aerotag, at full weight).
+to a new track only when it continues one that vanished (the same linking as aerotag).
 
 Assignment: one Hungarian problem per step over the step's tracks and the watches heard recently,
 each track with its own *unknown* option worth max(`tag_threshold_nats`, log(n p / (1 - p))) (n watches
@@ -46,10 +46,10 @@ def _confusion(error: float) -> np.ndarray:
 class PairwiseMatcher(AeroTagMatcher):
     name = "pairwise"
 
-    def __init__(self, *, video_error: float = 0.2, watch_error: float = 0.2, tag_threshold_nats: float = 3.0,
-                 inherit_weight: float = 1.0, motion_error: float = 0.25, still_acc_m_s2: float = 0.5,
+    def __init__(self, *, video_error: float = 0.2, watch_error: float = 0.2, tag_threshold_nats: float = 2.0,
+                 inherit_weight: float = 0.7, motion_error: float = 0.25, still_acc_m_s2: float = 0.5,
                  motion_weight: float = 0.3, moving_m_s: float = 0.4, swap_nats: float | None = 4.0,
-                 far_switch_nats: float | None = None, memory_s: float | None = 150.0, **kw) -> None:
+                 far_switch_nats: float | None = None, memory_s: float | None = 90.0, **kw) -> None:
         for name, v in (("video_error", video_error), ("watch_error", watch_error)):
             if not 0 < v < 1 - 1.0 / _NP:  # beyond, a label would say more about the wrong postures
                 raise ValueError(f"{name} must be in (0, {1 - 1.0 / _NP:.2f})")
