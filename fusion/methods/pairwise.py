@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from fusion.identity import WatchObs
-from fusion.methods.aerotag import _NP, AeroTagMatcher, _matmul
+from fusion.methods.aerotag import _NP, AeroTagMatcher, _matmul, _WatchStore
 
 
 def _confusion(error: float) -> np.ndarray:
@@ -69,71 +69,56 @@ class PairwiseMatcher(AeroTagMatcher):
         self.motion_weight = float(motion_weight)
         # stop/start: P(both sides say "moving" or "still" alike) under one person and under two
         self._motion_err = float(motion_error)
-        self._acc: dict[str, tuple[list[float], list[float]]] = {}  # watch -> (times, acc_lin)
+        self._acc = _WatchStore()  # the watches' linear acceleration, in the store's heading column
 
     # ------------------------------------------------------------ input
+    def _on_new_watch(self, watch_id: str) -> None:
+        super()._on_new_watch(watch_id)
+        self._acc.add_watch()
+
     def add_watch(self, obs: WatchObs) -> None:
         if obs.acc_lin_m_s2 is not None and not (math.isfinite(obs.acc_lin_m_s2) and obs.acc_lin_m_s2 >= 0):
             raise ValueError(f"watch {obs.watch_id}: acc_lin_m_s2 must be a finite number >= 0")
         super().add_watch(obs)
         if obs.acc_lin_m_s2 is not None:
-            ts, vs = self._acc.setdefault(obs.watch_id, ([], []))
-            if ts and obs.t_s < ts[-1]:
-                i = int(np.searchsorted(ts, obs.t_s, side="right"))
-                ts.insert(i, obs.t_s)
-                vs.insert(i, obs.acc_lin_m_s2)
-            else:
-                ts.append(obs.t_s)
-                vs.append(obs.acc_lin_m_s2)
-            if len(ts) > 4096:  # older than anything that still settles
-                del ts[:2048], vs[:2048]
+            self._acc.add(self._w[obs.watch_id], obs.t_s, None, obs.acc_lin_m_s2)
 
     # ------------------------------------------------------------ evidence
     def _posture_lr(self, pvn: np.ndarray, pw: np.ndarray) -> np.ndarray:
         """(a, W, L) posture likelihood ratios; pvn (a, P) video posteriors over the prior pi."""
         pi = self._prior_sum / self._prior_sum.sum()
         nw, nl = pw.shape[:2]
+        # both sides normalised first, so the ratio is one matrix product: sum_x [pi e_v / (pi . e_v)](x)
+        # [e_w / (pi . e_w)](x); a side that saw nothing is a row that makes the ratio 1
         ev = np.nan_to_num(pvn) @ self.Cv.T  # (a, P): p(video says | true x), up to a constant
-        pwf = pw.reshape(nw * nl, _NP + 1)[:, :_NP]
-        miss_w = np.isnan(pwf[:, 0])
-        ew = (np.nan_to_num(pwf) / pi) @ self.Cw.T  # (W L, P)
-        num = _matmul(ev * pi, ew.T)  # (a, W L)
-        den = (ev @ pi)[:, None] * (ew @ pi)[None, :]
-        lr = num / np.maximum(den, 1e-300)
-        lr[:, miss_w] = 1.0
+        ev *= pi
+        ev /= np.maximum(ev.sum(axis=1, keepdims=True), 1e-300)
         miss_v = np.isnan(pvn[:, 0])
-        if miss_v.any():
-            lr[miss_v] = 1.0
-        return lr.reshape(len(pvn), nw, nl)
+        ev[miss_v] = pi
+        pwf = pw.reshape(nw * nl, _NP + 1)[:, :_NP]
+        ew = (np.nan_to_num(pwf) / pi) @ self.Cw.T  # (W L, P)
+        ew /= np.maximum(ew @ pi, 1e-300)[:, None]
+        ew[np.isnan(pwf[:, 0])] = 1.0
+        return _matmul(ev, ew.T).reshape(len(pvn), nw, nl)
 
     def _motion_log_lr(self, t_s: float, step, lag_cells: np.ndarray) -> np.ndarray:
-        """(a, W) stop/start log-likelihood ratios (0 where either side cannot tell)."""
+        """(a, W) stop/start log-likelihood ratios, each pair at its lag cell (0 where a side cannot tell)."""
         a, nw = len(step), len(self._ids)
-        out = np.zeros((a, nw))
-        if not self._acc or self.motion_weight == 0:
-            return out
+        if self.motion_weight == 0 or not any(self._acc.n):
+            return np.zeros((a, nw))
         speed = np.array([self._speed(o.track_id, t_s) for o in step])
-        has_v = np.isfinite(speed)
-        if not has_v.any():
-            return out
-        mv = speed > self.moving_m_s
-        lags = self.lags[lag_cells]  # (a, W)
+        if not np.isfinite(speed).any():
+            return np.zeros((a, nw))
+        self._acc.offset[:] = self._store.offset
+        self._acc.horizon = self._store.horizon
+        acc = self._acc.lookup(t_s + self.lags, self.watch_tolerance_s)[..., _NP]  # (W, L)
+        acc_pair = acc[np.arange(nw)[None, :], lag_cells]  # (a, W)
         e = self._motion_err
-        agree = math.log(((1 - e) ** 2 + e ** 2) / 0.5)  # vs independent sides at a 50/50 split
+        agree = math.log(((1 - e) ** 2 + e ** 2) / 0.5)  # against two independent sides split 50/50
         disagree = math.log((2 * e * (1 - e)) / 0.5)
-        for w, wid in enumerate(self._ids):
-            series = self._acc.get(wid)
-            if series is None:
-                continue
-            ts = np.asarray(series[0])
-            if not len(ts):
-                continue
-            q = t_s + lags[:, w] + self._store.offset[w]
-            i = np.clip(np.searchsorted(ts, q), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(a, int)
-            j = np.where(np.abs(ts[i - 1] - q) < np.abs(ts[i] - q), i - 1, i) if len(ts) > 1 else i
-            ok = (np.abs(ts[j] - q) <= self.watch_tolerance_s) & has_v
-            mw = np.asarray(series[1])[j] > self.still_acc
-            out[ok, w] = np.where(mw[ok] == mv[ok], agree, disagree)
+        same = (acc_pair > self.still_acc) == (speed > self.moving_m_s)[:, None]
+        out = np.where(same, agree, disagree)
+        out[~np.isfinite(acc_pair) | ~np.isfinite(speed)[:, None]] = 0.0
         return self.motion_weight * out
 
     def _speed(self, track_id: str, t_s: float) -> float:
