@@ -136,9 +136,10 @@ def run(args: argparse.Namespace) -> int:
           f"goal <= 5 ms: {'PASS' if ok else 'FAIL'}")
     if not ok:
         failures.append("update cost")
-    tc = min(_steady_state(100, 100, 60, method="calibrated") for _ in range(3))
-    print(f"  calibrated, 100 tracks x 100 watches: {tc * 1e3:.2f} ms CPU, best of 3 (not a goal here: "
-          "the goal is the default method's)")
+    for other in ("calibrated", "pairwise"):
+        tc = min(_steady_state(100, 100, 60, method=other) for _ in range(3))
+        print(f"  {other}, 100 tracks x 100 watches: {tc * 1e3:.2f} ms CPU, best of 3 (not a goal here: "
+              "the goal is the default method's)")
     for n in (10, 30, 300):
         print(f"  {n:3d} tracks x 100 watches: {_steady_state(n, 100, 60) * 1e3:.2f} ms")
     for w in (10, 30, 300):
