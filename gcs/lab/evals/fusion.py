@@ -14,7 +14,7 @@ import math
 import time
 from pathlib import Path
 
-METHODS_ALL = ("aerotag", "paper-posture", "paper-trajectory")
+METHODS_ALL = ("aerotag", "pairwise", "paper-posture", "paper-trajectory")
 HELD_OUT = (100, 101, 102)
 
 
