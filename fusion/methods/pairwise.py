@@ -152,7 +152,11 @@ class PairwiseMatcher(AeroTagMatcher):
         post = _matmul(a.reshape(-1, nl), self._T)
         post *= lr.reshape(-1, nl)
         z = post @ self._ones
-        self.A[sel] = (post / z[:, None]).reshape(a.shape)
+        if isinstance(sel, slice):  # a is a view of A: normalise straight into it
+            np.divide(post, z[:, None], out=a.reshape(-1, nl))
+        else:
+            post /= z[:, None]
+            self.A[sel] = post.reshape(a.shape)
         logz = np.log(z).reshape(a.shape[:2])
         lag_cells = self._lag_map[sel]
         moving, hv = self._moving(t_s, step)
