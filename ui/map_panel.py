@@ -13,8 +13,10 @@ from __future__ import annotations
 import html
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -27,6 +29,9 @@ log = logging.getLogger("ui.map")
 PERIOD_S = 1.0  # the 2D map's refresh (a JPEG per page, only when something on it moved)
 GROUND_PX = 512  # the 3D ground's texture: software WebGL uploads it on the page's main thread
 ZOOMS_M = (25.0, 50.0, 100.0, 200.0, 400.0)
+# One thread draws every page's map: building the base from the rasters (seconds, once), the 2D map
+# and the ground texture (tens of ms each) must never hold up a page's video frame.
+_WORKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aerotag-map")
 
 
 def ground_hit(ray_origin, ray_direction) -> tuple[float, float] | None:
@@ -61,6 +66,7 @@ class MapPanel:
         self._last = -1e9
         self._modal = None
         self._key = None
+        self._pending = threading.Event()  # a drawing of this page's map is queued or under way
         self.image = gui.add_image(np.zeros((48, 64, 3), np.uint8), label=None, format="jpeg", jpeg_quality=80)
         self.zoom = gui.add_button_group("Zoom", options=("-", "+"))
         self.zoom.on_click(lambda e: self._zoom(e.target.value if hasattr(e.target, "value") else "+"))
@@ -90,10 +96,23 @@ class MapPanel:
         self._last = -1e9
 
     def render(self, vs, *, force: bool = False) -> None:
+        """Queue a drawing on the map worker (at most one per page at a time, one a second)."""
         now = time.monotonic()
-        if not force and now - self._last < PERIOD_S:
+        if (not force and now - self._last < PERIOD_S) or self._pending.is_set():
             return
         self._last = now
+        self._pending.set()
+        _WORKER.submit(self._draw_logged, vs, force)
+
+    def _draw_logged(self, vs, force: bool) -> None:
+        try:
+            self.draw(vs, force=force)
+        except Exception:
+            log.exception("drawing the map failed")
+        finally:
+            self._pending.clear()
+
+    def draw(self, vs, *, force: bool = False) -> None:
         base = self.layer.base(vs.origin)
         s = vs.scene
         self.layer.note_drone(s.drone_enu_m)

@@ -6,7 +6,8 @@ the simulated perception (so the page gets real overlays: boxes, skeletons, labe
 bus and in the station's state. "Capture" is the wall-clock instant before the frame is rendered;
 "painted" is when the page has shown it (the frame probe in gcs/lab/benchmarks/_browser.py reads each
 JPEG's frame number from its COM segment). Also reported: painted frames per second, and how many
-frames the station produced. Goal: median <= 200 ms.
+frames the station produced, and the same for the first seconds after the page painted its first
+frame (start-up: the map, the scene and the textures arrive then). Goals: median <= 200 ms, p95 <= 250 ms.
 
     gcs bench web-latency [--seconds 20] [--fps 15] [--pages 1] [--scenario demo] [--out FILE.json]
 """
@@ -30,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="demo", help="simulation scenario for the camera's view")
     p.add_argument("--viewport", default="1280x800", help="browser window WxH")
     p.add_argument("--no-vehicle", action="store_true", help="leave out the simulated vehicle and MAVSDK")
+    p.add_argument("--startup-seconds", type=float, default=10.0,
+                   help="also report the first seconds after the page shows its first frame")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
 
 
@@ -56,6 +59,24 @@ async def _world_feed(station, *, scenario: str, fps: float, captured: dict[int,
         station.bus.publish("tracks", (frame, tracks))
         next_t = max(next_t + period, loop.time())  # a late frame is not made up for with a burst
         await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+
+def _startup(recs: list, captured: dict[int, float], seconds: float) -> dict:
+    """The first `seconds` after the page painted its first frame: every frame the station made in that
+    window, painted or not (a frame the page never showed is a stall the pilot saw)."""
+    painted = [r for r in recs if r[2] is not None and r[0] in captured]
+    if not painted:
+        return {"produced": 0, "painted": 0, "median_ms": float("nan"), "p95_ms": float("nan"),
+                "longest_gap_ms": float("nan")}
+    first = min(painted, key=lambda r: r[2])
+    t_first = captured[first[0]]
+    window = [seq for seq, t in captured.items() if t_first <= t < t_first + seconds]
+    got = {r[0]: r for r in painted if t_first <= captured[r[0]] < t_first + seconds}
+    lat = [got[q][2] - captured[q] * 1000.0 for q in window if q in got]
+    paints = sorted(r[2] for r in got.values())
+    gaps = np.diff(paints) if len(paints) > 1 else np.array([float("nan")])
+    return {"produced": len(window), "painted": len(got), "median_ms": round(_percentile(lat, 50), 1),
+            "p95_ms": round(_percentile(lat, 95), 1), "longest_gap_ms": round(float(np.max(gaps)), 1)}
 
 
 def _percentile(x: list[float], q: float) -> float:
@@ -126,11 +147,14 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.time()
             page.wait_for_timeout(args.seconds * 1000)
             elapsed = time.time() - t0
-            recs = B.frames(page)[n0:]
+            everything = B.frames(page)
+            recs = everything[n0:]
             produced = station.state.frame.seq - s0
         lat = [r[2] - captured[r[0]] * 1000.0 for r in recs if r[2] is not None and r[0] in captured]
         made = [r[1] - captured[r[0]] * 1000.0 for r in recs if r[0] in captured]
         enc = [(encoded[r[0]] - captured[r[0]]) * 1000.0 for r in recs if r[0] in captured and r[0] in encoded]
+        start = _startup(everything, captured, args.startup_seconds)
+        every = [r[2] - captured[r[0]] * 1000.0 for r in everything if r[2] is not None and r[0] in captured]
         result = {
             "frames_painted": len(lat), "seconds": round(elapsed, 2),
             "painted_fps": round(len(recs) / elapsed, 2), "station_fps": round(produced / elapsed, 2),
@@ -139,6 +163,9 @@ def run(args: argparse.Namespace) -> int:
             "to_encoded_median_ms": round(_percentile(enc, 50), 1),
             "pages": args.pages, "viewport": args.viewport, "fps": args.fps, "vehicle": sim is not None,
             "goal_median_ms": 200.0,
+            "startup": start,
+            "from_first_paint_p95_ms": round(_percentile(every, 95), 1),
+            "goal_p95_ms": 250.0,
         }
         result["meets_goal"] = bool(result["latency_median_ms"] <= 200.0)
         print(f"web latency (capture -> painted in chromium), {result['frames_painted']} frames "
@@ -148,6 +175,11 @@ def run(args: argparse.Namespace) -> int:
               f"{result['to_blob_median_ms']} ms, painted {result['latency_median_ms']} ms")
         print(f"  painted {result['painted_fps']} fps of {result['station_fps']} fps produced; "
               f"goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
+        print(f"  the first {args.startup_seconds:g} s after the page's first frame: {start['painted']} of "
+              f"{start['produced']} frames painted, median {start['median_ms']} ms, p95 {start['p95_ms']} ms, "
+              f"longest gap {start['longest_gap_ms']} ms")
+        print(f"  p95 over every frame from the first painted one: {result['from_first_paint_p95_ms']} ms "
+              f"(goal <= 250 ms)")
         if args.out:
             with open(args.out, "w") as f:
                 json.dump(result, f, indent=2)
