@@ -3,7 +3,9 @@
 A plan made in QGroundControl flies here, and a plan saved here opens in QGroundControl. Simple items
 map one to one onto `MissionItem`s (params 5-7 are latitude, longitude, altitude; `null` is NaN).
 Complex items (survey, corridor scan, structure scan) are flattened to the simple items QGroundControl
-stores with them. The geofence and rally points are kept as they are, for export.
+stores with them, so they fly. The geofence and rally points are kept as they are, for export, and so are
+the file's own mission items: a plan saved again writes its complex items back verbatim (QGroundControl
+opens them as the survey it made, not as a heap of waypoints), followed by any items added since.
 """
 from __future__ import annotations
 
@@ -80,11 +82,13 @@ def _plan_from_dict(doc: dict, where: str) -> MissionPlan:
     if isinstance(home, list) and len(home) >= 2 and home[0] is not None:
         home_pt = GeoPoint(float(home[0]), float(home[1]), float(home[2]) if len(home) > 2 and home[2] is not None
                            else 0.0)
+    kept = {k: doc[k] for k in ("geoFence", "rallyPoints") if k in doc}
+    kept["qgc_mission"] = mission  # verbatim, for plan_to_dict
     return MissionPlan(items=tuple(items), home=home_pt, cruise_speed_m_s=float(mission.get("cruiseSpeed", 8.0)),
                        hover_speed_m_s=float(mission.get("hoverSpeed", 5.0)),
                        vehicle_type=int(mission.get("vehicleType", 2)),
                        firmware_type=int(mission.get("firmwareType", 12)),
-                       extra={k: doc[k] for k in ("geoFence", "rallyPoints") if k in doc})
+                       extra=kept)
 
 
 def load_plan(path: str | Path) -> MissionPlan:
@@ -102,17 +106,58 @@ def load_plan(path: str | Path) -> MissionPlan:
     return plan_from_dict(doc, str(p))
 
 
+def _same(a: MissionItem, b: MissionItem) -> bool:
+    """Equal as a .plan stores them (NaN equals NaN: QGroundControl's null)."""
+    def key(it: MissionItem) -> tuple:
+        return (it.command, it.frame, it.autocontinue,
+                tuple(_json_num(float(v)) for v in (*it.params, it.latitude_deg, it.longitude_deg, it.altitude_m)))
+    return key(a) == key(b)
+
+
+def _verbatim_prefix(plan: MissionPlan) -> tuple[list, int]:
+    """The imported file's items, as they were, when the plan still starts with what they fly
+    ([], 0 when it does not: then every item is written as a simple one)."""
+    mission = plan.extra.get("qgc_mission")
+    if not isinstance(mission, dict):
+        return [], 0
+    raw = mission.get("items") or []
+    try:
+        flown = _plan_from_dict({"fileType": "Plan", "mission": {"items": raw}}, "kept").items
+    except (PlanError, KeyError, TypeError, ValueError, AttributeError):
+        return [], 0
+    if len(flown) > len(plan.items) or not all(_same(a, b) for a, b in zip(flown, plan.items)):
+        return [], 0
+    return list(raw), len(flown)
+
+
+def _max_jump_id(items: list) -> int:
+    best = 0
+    for it in items:
+        if isinstance(it, dict):
+            if isinstance(it.get("doJumpId"), int):
+                best = max(best, it["doJumpId"])
+            for inner in ((it.get("TransectStyleComplexItem") or {}).get("Items") or it.get("Items") or []):
+                if isinstance(inner, dict) and isinstance(inner.get("doJumpId"), int):
+                    best = max(best, inner["doJumpId"])
+    return best
+
+
 def plan_to_dict(plan: MissionPlan) -> dict:
-    items = []
-    for i, it in enumerate(plan.items):
+    items, done = _verbatim_prefix(plan)
+    first_id = _max_jump_id(items) + 1
+    for i, it in enumerate(plan.items[done:]):
         items.append({
             "AMSLAltAboveTerrain": None, "Altitude": _json_num(it.altitude_m),
             "AltitudeMode": 1 if it.frame == 3 else 2, "autoContinue": it.autocontinue,
-            "command": it.command, "doJumpId": i + 1, "frame": it.frame,
+            "command": it.command, "doJumpId": first_id + i, "frame": it.frame,
             "params": [_json_num(v) for v in it.params] + [it.latitude_deg, it.longitude_deg,
                                                             _json_num(it.altitude_m)],
             "type": "SimpleItem"})
     home = plan.home
+    kept = plan.extra.get("qgc_mission")
+    extra_keys = {k: v for k, v in kept.items() if k not in ("items", "plannedHomePosition", "cruiseSpeed",
+                                                                "hoverSpeed", "vehicleType", "firmwareType",
+                                                                "version")} if isinstance(kept, dict) else {}
     return {
         "fileType": "Plan",
         "geoFence": plan.extra.get("geoFence", {"circles": [], "polygons": [], "version": 2}),
@@ -121,7 +166,7 @@ def plan_to_dict(plan: MissionPlan) -> dict:
                     "globalPlanAltitudeMode": 1, "hoverSpeed": plan.hover_speed_m_s, "items": items,
                     "plannedHomePosition": [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m]
                     if home else [None, None, None],
-                    "vehicleType": plan.vehicle_type, "version": 2},
+                    "vehicleType": plan.vehicle_type, "version": 2, **extra_keys},
         "rallyPoints": plan.extra.get("rallyPoints", {"points": [], "version": 2}),
         "version": 1,
     }

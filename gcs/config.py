@@ -108,6 +108,7 @@ class WebSection(_Section):
     jpeg_quality: Quality = 75
     video_width_px: Annotated[int, Meta(ge=16)] = 800
     scene_hz: Hz = 1.0
+    plans_dir: str = "missions/plans"  # the pilot page's Mission tab saves and opens .plan files here
 
 
 class MapSection(_Section):

@@ -152,7 +152,7 @@ class Presence:
 # those (after a confirmation when it does not hold control), and the holder is told.
 PILOT_INTENTS: frozenset[str] = frozenset({
     "arm", "disarm", "takeoff", "land", "rtl", "hold", "mission_start", "mission_pause",
-    "gimbal", "point_at", "follow", "ack_alert",
+    "gimbal", "point_at", "follow", "ack_alert", "mission_upload",
     # ui/vehicle_panel.py and the map's click-to-act (docs/webview.md, "Intents")
     "goto", "roi", "add_waypoint", "set_altitude", "set_speed", "set_mode", "photo", "video_start", "video_stop",
     "params_refresh", "param_set", "params_import", "fence_upload", "fence_download", "manual_control",

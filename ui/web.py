@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -36,6 +37,7 @@ from ui.vehicle_panel import VehiclePanel
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
 from ui.hud import HudModel, hud_html
 from ui.map import MapLayer
+from ui.mission_panel import MissionEditor
 from ui.map_panel import MapPanel
 from ui.scene import SceneInput, SceneView
 from ui.tls import TlsFiles, TlsFront
@@ -133,7 +135,7 @@ class WebView:
                  encoder: FrameEncoder | None = None, title: str = "AeroTag",
                  scene_hz: float = 1.0, control: ControlLease | None = None,
                  tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None,
-                 map_layer: MapLayer | None = None) -> None:
+                 map_layer: MapLayer | None = None, plans_dir: str | Path = "missions/plans") -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -157,6 +159,7 @@ class WebView:
         self.server = None
         self.tls = tls
         self.map_layer = map_layer or MapLayer()  # the offline map under every page (ui/map.py)
+        self.plans_dir = Path(plans_dir)  # the Mission tab's .plan files (ui/mission_panel.py)
         self.hud_model = HudModel()
         self.hud_values = self.hud_model.update(VehicleState(), 0.0)
         self._front: TlsFront | None = None
@@ -425,12 +428,15 @@ class Page:
                     ack_all.on_click(lambda _e: self._ack_all())
                     self._ack_all_button = ack_all
             self.alerts = gui.add_html("")
+        self.mission: MissionEditor | None = None
         with tabs.add_tab("Map"):
             self.map = MapPanel(self, gui, view.map_layer, pilot=pilot,
-                                submit=(lambda i: view.submit(self, i)) if pilot else None)
+                                submit=(lambda i: self._map_intent(i)) if pilot else None)
         self.controls: Controls | None = None
         self.vehicle_panel: VehiclePanel | None = None
         if pilot:
+            with tabs.add_tab("Mission"):
+                self.mission = MissionEditor(self, gui, folder=view.plans_dir, submit=lambda i: view.submit(self, i))
             with tabs.add_tab("Controls"):
                 self.controls = Controls(gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                                          selected=lambda: self.selected, target_of=self.target_of,
@@ -440,6 +446,12 @@ class Page:
                     gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                     board=lambda: view.vehicle_board, notify=self._notify,
                     download=lambda name, data: client.send_file_download(name, data, save_immediately=True))
+
+    def _map_intent(self, intent: Intent) -> bool:
+        ok = self.view.submit(self, intent)
+        if ok and intent.name == "add_waypoint" and self.mission is not None:
+            self.mission.add_from_map(intent.args)
+        return ok
 
     # -------------------------------------------------------------- selection
 
