@@ -6,8 +6,9 @@ the simulated perception (so the page gets real overlays: boxes, skeletons, labe
 bus and in the station's state. "Capture" is the wall-clock instant before the frame is rendered;
 "painted" is when the page has shown it (the frame probe in gcs/lab/benchmarks/_browser.py reads each
 JPEG's frame number from its COM segment). Also reported: painted frames per second, and how many
-frames the station produced, and the same for the first seconds after the page painted its first
-frame (start-up: the map, the scene and the textures arrive then). Goals: median <= 200 ms, p95 <= 250 ms.
+frames the station produced; and, counting every frame captured after the page showed its panels, the
+first seconds (start-up: the map, the scene and the textures arrive then) and the p95 over the whole
+run. Goals: median <= 200 ms, p95 <= 250 ms, start-up included.
 
     gcs bench web-latency [--seconds 20] [--fps 15] [--pages 1] [--scenario demo] [--out FILE.json]
 """
@@ -61,19 +62,14 @@ async def _world_feed(station, *, scenario: str, fps: float, captured: dict[int,
         await asyncio.sleep(max(0.0, next_t - loop.time()))
 
 
-def _startup(recs: list, captured: dict[int, float], seconds: float) -> dict:
-    """The first `seconds` after the page painted its first frame: every frame the station made in that
+def _startup(recs: list, captured: dict[int, float], t_first: float, seconds: float) -> dict:
+    """The first `seconds` after the page showed its panels: every frame the station made in that
     window, painted or not (a frame the page never showed is a stall the pilot saw)."""
     painted = [r for r in recs if r[2] is not None and r[0] in captured]
-    if not painted:
-        return {"produced": 0, "painted": 0, "median_ms": float("nan"), "p95_ms": float("nan"),
-                "longest_gap_ms": float("nan")}
-    first = min(painted, key=lambda r: r[2])
-    t_first = captured[first[0]]
     window = [seq for seq, t in captured.items() if t_first <= t < t_first + seconds]
     got = {r[0]: r for r in painted if t_first <= captured[r[0]] < t_first + seconds}
     lat = [got[q][2] - captured[q] * 1000.0 for q in window if q in got]
-    paints = sorted(r[2] for r in got.values())
+    paints = [t_first * 1000.0] + sorted(r[2] for r in got.values())
     gaps = np.diff(paints) if len(paints) > 1 else np.array([float("nan")])
     return {"produced": len(window), "painted": len(got), "median_ms": round(_percentile(lat, 50), 1),
             "p95_ms": round(_percentile(lat, 95), 1), "longest_gap_ms": round(float(np.max(gaps)), 1)}
@@ -139,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.viewport.split("x"))
         with B.browser(viewport=(w, h)) as ctx:
             page = B.open_page(ctx, views["pilot"].url)
+            t_ready = time.time()  # the page shows its panels: from here on every frame counts
             if args.pages == 2:
                 B.open_page(ctx, views["supervisor"].url)
             B.wait_streaming(page, min_fps=3)
@@ -153,8 +150,9 @@ def run(args: argparse.Namespace) -> int:
         lat = [r[2] - captured[r[0]] * 1000.0 for r in recs if r[2] is not None and r[0] in captured]
         made = [r[1] - captured[r[0]] * 1000.0 for r in recs if r[0] in captured]
         enc = [(encoded[r[0]] - captured[r[0]]) * 1000.0 for r in recs if r[0] in captured and r[0] in encoded]
-        start = _startup(everything, captured, args.startup_seconds)
-        every = [r[2] - captured[r[0]] * 1000.0 for r in everything if r[2] is not None and r[0] in captured]
+        start = _startup(everything, captured, t_ready, args.startup_seconds)
+        every = [r[2] - captured[r[0]] * 1000.0 for r in everything
+                 if r[2] is not None and captured.get(r[0], 0.0) >= t_ready]
         result = {
             "frames_painted": len(lat), "seconds": round(elapsed, 2),
             "painted_fps": round(len(recs) / elapsed, 2), "station_fps": round(produced / elapsed, 2),
@@ -164,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
             "pages": args.pages, "viewport": args.viewport, "fps": args.fps, "vehicle": sim is not None,
             "goal_median_ms": 200.0,
             "startup": start,
-            "from_first_paint_p95_ms": round(_percentile(every, 95), 1),
+            "after_open_p95_ms": round(_percentile(every, 95), 1),
+            "after_open_painted": len(every),
             "goal_p95_ms": 250.0,
         }
         result["meets_goal"] = bool(result["latency_median_ms"] <= 200.0)
@@ -175,10 +174,10 @@ def run(args: argparse.Namespace) -> int:
               f"{result['to_blob_median_ms']} ms, painted {result['latency_median_ms']} ms")
         print(f"  painted {result['painted_fps']} fps of {result['station_fps']} fps produced; "
               f"goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
-        print(f"  the first {args.startup_seconds:g} s after the page's first frame: {start['painted']} of "
+        print(f"  the first {args.startup_seconds:g} s after the page opened: {start['painted']} of "
               f"{start['produced']} frames painted, median {start['median_ms']} ms, p95 {start['p95_ms']} ms, "
               f"longest gap {start['longest_gap_ms']} ms")
-        print(f"  p95 over every frame from the first painted one: {result['from_first_paint_p95_ms']} ms "
+        print(f"  p95 over every frame captured after the page opened: {result['after_open_p95_ms']} ms "
               f"(goal <= 250 ms)")
         if args.out:
             with open(args.out, "w") as f:
