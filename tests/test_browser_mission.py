@@ -115,7 +115,7 @@ def test_typed_waypoints_saved_and_uploaded_to_the_vehicle(st, ctx, plans):
             set_field(page, "North (m)", n)
             page.get_by_role("button", name="Add waypoint at E/N", exact=True).click()
         page.get_by_role("button", name="Return to launch at the end", exact=True).click()
-        page.get_by_text("3 items").wait_for(timeout=30_000)
+        page.locator("[data-aerotag=mission-count]").filter(has_text="3 items").wait_for(timeout=30_000)
 
         set_field(page, "Plan name", "../outside")  # bad input: refused, nothing written, nothing lost
         page.get_by_role("button", name="Save .plan", exact=True).click()
@@ -145,7 +145,7 @@ def test_qgroundcontrol_survey_opened_and_uploaded_whole(st, ctx, plans):
         page.get_by_role("tab", name="Mission").click(timeout=90_000)
         set_field(page, "Plan name", "survey")
         page.get_by_role("button", name="Open .plan", exact=True).click()
-        page.get_by_text("70 items").wait_for(timeout=30_000)
+        page.locator("[data-aerotag=mission-count]").filter(has_text="70 items").wait_for(timeout=30_000)
         set_field(page, "Plan name", "broken")
         page.get_by_role("button", name="Open .plan", exact=True).click()
         page.get_by_text("not JSON").wait_for(timeout=30_000)
@@ -169,7 +169,7 @@ def test_a_pilot_page_without_control_cannot_upload_and_the_supervisor_has_no_ed
         other.get_by_role("tab", name="Mission").click(timeout=90_000)
         set_field(other, "East (m)", 5)
         other.get_by_role("button", name="Add waypoint at E/N", exact=True).click()
-        other.get_by_text("1 items").wait_for(timeout=30_000)  # preparing a mission commands nothing
+        other.locator("[data-aerotag=mission-count]").filter(has_text="1 items").wait_for(timeout=30_000)  # preparing a mission commands nothing
         set_field(other, "Plan name", "not mine")
         other.get_by_role("button", name="Upload to vehicle", exact=True).click()
         other.get_by_text("this page is not in control").first.wait_for(timeout=30_000)
