@@ -45,14 +45,14 @@ class Station:
     def start(self) -> "Station":
         self.thread.start()
         deadline = time.monotonic() + 60
-        while "station" not in self.holder or "web" not in self.holder["station"].resources \
+        while "station" not in self.holder or self.holder["station"].ctx.web is None \
                 or self.holder["station"].state.vehicle.home is None:
             assert time.monotonic() < deadline and self.thread.is_alive(), "the station did not start"
             time.sleep(0.1)
         return self
 
     def url(self, role: str) -> str:
-        return self.holder["station"].resources["web"][role].url
+        return self.holder["station"].ctx.web[role].url
 
     def stop(self) -> None:
         if "loop" in self.holder:

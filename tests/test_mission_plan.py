@@ -12,7 +12,7 @@ from drivers.qgc_plan import PlanError, load_plan, plan_from_dict, plan_to_dict,
 from drivers.vehicle import MissionItem, MissionPlan
 from fusion.types import GeoPoint
 from ui.mission_panel import MissionError, orbit_items, plan_file
-from ui.model import geo_to_en
+from fusion.geodesy import geo_to_enu
 
 REAL = Path(__file__).parent / "data" / "qgc_survey.plan"
 
@@ -90,10 +90,10 @@ def test_orbit_ring_is_at_the_radius_with_the_camera_on_the_centre():
     assert items[0].command == 195 and items[-1].command == 197
     ring = items[1:-1]
     assert len(ring) == 13 and all(i.command == 16 and i.altitude_m == 25.0 for i in ring)
-    c = geo_to_en(GeoPoint(items[0].latitude_deg, items[0].longitude_deg, 0.0), origin)
+    c = geo_to_enu(origin, items[0].latitude_deg, items[0].longitude_deg)
     assert c == pytest.approx((10.0, -5.0), abs=0.01)
     for it in ring:
-        e, n = geo_to_en(GeoPoint(it.latitude_deg, it.longitude_deg, 0.0), origin)
+        e, n = geo_to_enu(origin, it.latitude_deg, it.longitude_deg)
         assert math.hypot(e - 10.0, n + 5.0) == pytest.approx(15.0, abs=0.05)
     assert (ring[0].latitude_deg, ring[0].longitude_deg) == pytest.approx((ring[-1].latitude_deg, ring[-1].longitude_deg))
     with pytest.raises(MissionError, match="radius"):
@@ -117,7 +117,7 @@ def test_the_qgc_survey_flies_on_the_simulated_vehicle():
     from _vehicle_harness import FAST, LoopThread, wait_until
     from drivers.mavsdk_vehicle import MavsdkVehicle
     from drivers.sim.vehicle import SimVehicle
-    from ui.model import geo_to_en as en_of
+    from fusion.geodesy import geo_to_enu
 
     plan = load_plan(REAL)
     lt = LoopThread()
@@ -134,7 +134,7 @@ def test_the_qgc_survey_flies_on_the_simulated_vehicle():
         # item 2 is the survey's first waypoint, 4 its second (3 sets the camera's trigger distance)
         wait_until(lambda: sim.mission_reached >= 4, "the survey's first two waypoints reached", 90,
                    show=lambda: (sim.mission_reached, round(sim.e), round(sim.n), round(sim.u)))
-        area = [en_of(GeoPoint(i.latitude_deg, i.longitude_deg, 0.0), plan.home) for i in plan.items[2:-1]
+        area = [geo_to_enu(plan.home, i.latitude_deg, i.longitude_deg) for i in plan.items[2:-1]
                 if i.command == 16]
         es, ns = zip(*area)
         e0, e1, n0, n1 = min(es), max(es), min(ns), max(ns)

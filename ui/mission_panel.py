@@ -21,7 +21,7 @@ from pathlib import Path
 from drivers.qgc_plan import PlanError, load_plan, save_plan
 from drivers.vehicle import FRAME_GLOBAL_RELATIVE_ALT, MissionItem, MissionPlan
 from fusion.types import GeoPoint, Intent
-from ui.model import en_to_geo, geo_to_en
+from fusion.geodesy import enu_to_geo, geo_to_enu
 
 log = logging.getLogger("ui.mission")
 
@@ -51,12 +51,12 @@ def orbit_items(centre_en: tuple[float, float], radius_m: float, altitude_m: flo
     """ROI on the centre, a closed ring of waypoints around it (counter-clockwise from east), ROI off."""
     if not (radius_m > 0 and math.isfinite(radius_m)):
         raise MissionError(f"orbit radius must be a positive number of metres, not {radius_m}")
-    c = en_to_geo(centre_en[0], centre_en[1], origin)
+    c = enu_to_geo(origin, centre_en[0], centre_en[1])
     out = [MissionItem(DO_SET_ROI_LOCATION, FRAME_GLOBAL_RELATIVE_ALT, latitude_deg=c.latitude_deg,
                        longitude_deg=c.longitude_deg, altitude_m=0.0)]
     for k in range(points + 1):
         a = 2 * math.pi * k / points
-        g = en_to_geo(centre_en[0] + radius_m * math.cos(a), centre_en[1] + radius_m * math.sin(a), origin)
+        g = enu_to_geo(origin, centre_en[0] + radius_m * math.cos(a), centre_en[1] + radius_m * math.sin(a))
         out.append(MissionItem(NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, latitude_deg=g.latitude_deg,
                                longitude_deg=g.longitude_deg, altitude_m=altitude_m))
     out.append(MissionItem(DO_SET_ROI_NONE, FRAME_GLOBAL_RELATIVE_ALT))
@@ -70,7 +70,7 @@ def items_html(plan: MissionPlan, origin: GeoPoint | None, source: str) -> str:
         if it.latitude_deg or it.longitude_deg:
             where = f"{it.latitude_deg:.6f}, {it.longitude_deg:.6f}"
             if origin is not None:
-                e, n = geo_to_en(GeoPoint(it.latitude_deg, it.longitude_deg, 0.0), origin)
+                e, n = geo_to_enu(origin, it.latitude_deg, it.longitude_deg)
                 where += f" (E {e:.0f}, N {n:.0f} m)"
         alt = "" if it.altitude_m != it.altitude_m else f"{it.altitude_m:.0f} m"
         rows.append(f"<tr><td>{i + 1}</td><td>{html.escape(NAMES.get(it.command, str(it.command)))}</td>"
@@ -148,7 +148,7 @@ class MissionEditor:
     def _waypoint(self, east_m: float, north_m: float, altitude_m: float) -> MissionItem:
         if not (math.isfinite(east_m) and math.isfinite(north_m)):
             raise MissionError("the point is not a number")
-        g = en_to_geo(east_m, north_m, self._origin())
+        g = enu_to_geo(self._origin(), east_m, north_m)
         return MissionItem(NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, latitude_deg=g.latitude_deg,
                            longitude_deg=g.longitude_deg, altitude_m=altitude_m)
 
@@ -184,7 +184,7 @@ class MissionEditor:
 
     def _roi(self) -> None:
         e, n = self._selected_ground()
-        g = en_to_geo(e, n, self._origin())
+        g = enu_to_geo(self._origin(), e, n)
         self._append([MissionItem(DO_SET_ROI_LOCATION, FRAME_GLOBAL_RELATIVE_ALT, latitude_deg=g.latitude_deg,
                                   longitude_deg=g.longitude_deg, altitude_m=0.0)])
         self._say("camera on the selected person from here on")
