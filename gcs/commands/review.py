@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
     timeline = Timeline(view.server.gui, t0_s=mission.t0_s, t1_s=mission.t1_s, events=events, methods=methods,
                         rerun_methods=tuple(METHODS), find=lambda q: _found(path, q, mission.read_only), rerun=rerun, wall_of=wall_of,
                         notes=[f"Privacy purge: {d}" for d in mission.purges()])
+    from ui.raw_video_panel import add_raw_video
+
+    add_raw_video(view.server.gui, path)  # the drone's own H.264, when the mission recorded it
     timeline.speed = max(0.25, min(32.0, args.speed))
     first = mission.frame_times()[:1]
     start = args.start if args.start else (float(first[0]) - mission.t0_s if len(first) else 0.0)
