@@ -1,7 +1,7 @@
-"""The pilot page's Mission tab in headless chromium against the simulated vehicle over MAVSDK:
+"""The pilot page's mission editor in headless chromium against the simulated vehicle over MAVSDK:
 waypoints typed in, saved as a .plan and uploaded (the vehicle's own mission list is checked), a
 QGroundControl survey plan opened and uploaded whole, bad names and corrupt files refused with a
-message and nothing changed, a pilot page without control refused, no Mission tab for the supervisor."""
+message and nothing changed, a pilot page without control refused, no mission editor for the supervisor."""
 import asyncio
 import copy
 import json
@@ -94,6 +94,12 @@ def set_field(page, label: str, value) -> None:
     page.wait_for_timeout(300)
 
 
+def open_editor(page) -> None:
+    page.get_by_role("tab", name="Map").click(timeout=90_000)
+    page.get_by_text("Mission editor", exact=True).click(timeout=60_000)
+    page.get_by_text("Add waypoint at E/N", exact=True).wait_for(timeout=30_000)
+
+
 def count_text(page) -> str:
     return page.locator("[data-aerotag=mission-count]").inner_text()
 
@@ -108,7 +114,7 @@ def test_typed_waypoints_saved_and_uploaded_to_the_vehicle(st, ctx, plans):
     page = B.open_page(ctx, st.url("pilot"))
     try:
         B.take_control(page, timeout_ms=90_000)
-        page.get_by_role("tab", name="Mission").click(timeout=90_000)
+        open_editor(page)
         set_field(page, "Altitude above home (m)", 25)
         for e, n in ((10, 20), (-10, 20)):
             set_field(page, "East (m)", e)
@@ -142,7 +148,7 @@ def test_qgroundcontrol_survey_opened_and_uploaded_whole(st, ctx, plans):
     page = B.open_page(ctx, st.url("pilot"))
     try:
         B.take_control(page, timeout_ms=90_000)
-        page.get_by_role("tab", name="Mission").click(timeout=90_000)
+        open_editor(page)
         set_field(page, "Plan name", "survey")
         page.get_by_role("button", name="Open .plan", exact=True).click()
         page.locator("[data-aerotag=mission-count]").filter(has_text="70 items").wait_for(timeout=30_000)
@@ -166,7 +172,7 @@ def test_a_pilot_page_without_control_cannot_upload_and_the_supervisor_has_no_ed
     try:
         B.take_control(holder, timeout_ms=90_000)
         before = [i.command for i in st.sim.mission]
-        other.get_by_role("tab", name="Mission").click(timeout=90_000)
+        open_editor(other)
         set_field(other, "East (m)", 5)
         other.get_by_role("button", name="Add waypoint at E/N", exact=True).click()
         other.locator("[data-aerotag=mission-count]").filter(has_text="1 items").wait_for(timeout=30_000)  # preparing a mission commands nothing
@@ -175,8 +181,9 @@ def test_a_pilot_page_without_control_cannot_upload_and_the_supervisor_has_no_ed
         other.get_by_text("this page is not in control").first.wait_for(timeout=30_000)
         time.sleep(1.0)
         assert [i.command for i in st.sim.mission] == before
-        assert sup.get_by_role("tab", name="Mission").count() == 0
-        assert sup.get_by_role("tab", name="Status").count() == 1
+        sup.get_by_role("tab", name="Map").click(timeout=90_000)
+        sup.locator("[data-aerotag=map-info]").wait_for(timeout=60_000)
+        assert sup.get_by_text("Mission editor").count() == 0
     finally:
         for p in (holder, other, sup):
             p.close()

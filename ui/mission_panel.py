@@ -1,4 +1,4 @@
-"""The pilot page's Mission tab: a small mission editor saved as a QGroundControl `.plan`.
+"""The pilot page's mission editor (a folder under the Map tab): a small mission editor saved as a QGroundControl `.plan`.
 
 Waypoints (at E/N metres from the mission origin, at the drone, or clicked on the map with *Add
 waypoint*), an altitude, a point of interest (ROI) on the selected person, and an orbit around the

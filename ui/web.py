@@ -432,11 +432,13 @@ class Page:
         with tabs.add_tab("Map"):
             self.map = MapPanel(self, gui, view.map_layer, pilot=pilot,
                                 submit=(lambda i: self._map_intent(i)) if pilot else None)
+            if pilot:  # under the map it edits (a sixth tab would not fit a 380 px panel's tab strip)
+                with gui.add_folder("Mission editor", expand_by_default=False):
+                    self.mission = MissionEditor(self, gui, folder=view.plans_dir,
+                                                 submit=lambda i: view.submit(self, i))
         self.controls: Controls | None = None
         self.vehicle_panel: VehiclePanel | None = None
         if pilot:
-            with tabs.add_tab("Mission"):
-                self.mission = MissionEditor(self, gui, folder=view.plans_dir, submit=lambda i: view.submit(self, i))
             with tabs.add_tab("Controls"):
                 self.controls = Controls(gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                                          selected=lambda: self.selected, target_of=self.target_of,
