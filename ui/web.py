@@ -659,12 +659,10 @@ class Page:
 
     def _render(self, vs: ViewState, force: bool) -> None:
         self._follow_selection(vs.rows)
-        # The frame goes out on its own, first: viser holds a client's whole queue while an atomic block
-        # is open, so a frame inside one waits for every panel, the map and the scene to be built.
-        data = self.view.encoder.jpeg(vs, self.selected)
-        if self.video._data is not data:
-            self.video._data = data
         with self.client.atomic():
+            data = self.view.encoder.jpeg(vs, self.selected)
+            if self.video._data is not data:
+                self.video._data = data
             if self._due("telemetry", self.TELEMETRY_PERIOD_S, force):
                 age = None if vs.frame is None else vs.now_s - vs.frame.arrival_s
                 self._set_html("telemetry", self.telemetry, panels.telemetry_html(
