@@ -33,7 +33,8 @@ class Handoff:
         self._tail: dict[str, _Imu] = {}
         self._scheduled = False
         self.bytes = 0
-        self.stats = {"flushes": 0, "items_max": 0, "bytes_max": 0, "merged": 0,
+        # items_max: entries handed over at once (merged); batches_max: the batches they held
+        self.stats = {"flushes": 0, "items_max": 0, "batches_max": 0, "bytes_max": 0, "merged": 0,
                       "dropped_items": 0, "dropped_samples": 0}
 
     def put(self, item: Any) -> None:
@@ -71,6 +72,8 @@ class Handoff:
             self._tail.clear()
             self.stats["flushes"] += 1
             self.stats["items_max"] = max(self.stats["items_max"], len(entries))
+            batches = sum(len(e.items) if isinstance(e, _Imu) else 1 for e in entries)
+            self.stats["batches_max"] = max(self.stats["batches_max"], batches)
             self.stats["bytes_max"] = max(self.stats["bytes_max"], self.bytes)
             self.bytes = 0
             self._scheduled = False

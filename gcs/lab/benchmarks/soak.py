@@ -220,7 +220,7 @@ def soak(minutes: float, watches: int, rate_hz: float, batch_hz: float, people: 
         "latency_max_ms": float(np.nonzero(lat_hist)[0].max()) / 2 if lat_hist.any() else None,
         "lost_samples": pub["sent"] * spb - counts["samples"],
         "bus_dropped": counts["dropped"], "bus": bus_stats, "data_dropped_alerts": counts["drop_alerts"],
-        "handoff_max": (st.state.stats.get("watch_handoff") or {}).get("items_max"),
+        "handoff_max": (st.state.stats.get("watch_handoff") or {}).get("batches_max"),  # batches waiting at once
         "loop_lag_p99_ms": round(float(np.percentile(lag_ms, 99)), 1),
         "rss_first_mb": round(mem[0][1], 1) if mem else None, "rss_last_mb": round(mem[-1][1], 1) if mem else None,
         "rss_slope_mb_per_min": round(slope, 2), "floor_people_msgs": people_msgs["n"],
