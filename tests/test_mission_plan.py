@@ -100,7 +100,7 @@ def test_orbit_ring_is_at_the_radius_with_the_camera_on_the_centre():
         orbit_items((0.0, 0.0), -3.0, 25.0, origin)
 
 
-@pytest.mark.parametrize("name", ["../etc/passwd", "/tmp/x", "a/b", "", " ", "..", "x" * 100])
+@pytest.mark.parametrize("name", ["../etc/passwd", "/tmp/x", "a/b", "", " ", "..", "x" * 100])  # bad input
 def test_plan_names_never_leave_the_plans_folder(tmp_path, name):
     with pytest.raises(MissionError, match="not a plan name"):
         plan_file(tmp_path, name)
