@@ -8,7 +8,7 @@ import signal
 import pytest
 
 from drivers.sim.video_feed import read_pattern_index
-from tests.conftest import wait_until
+from conftest import wait_until
 from tests.test_zenoh_video import read_frames, spawn_feed, station, stop  # noqa: F401  (fixture)
 
 

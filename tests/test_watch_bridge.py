@@ -21,19 +21,10 @@ from drivers.sim.phone_apps import PhyphoxServer, push, sensor_logger_messages
 from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
 from drivers.zenoh_watch import WatchLink
 from fusion.types import ImuBatch, WatchProfile
+from conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.80665
-
-
-def wait_for(pred, timeout_s=10.0, step_s=0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step_s)
-    return pred()
 
 
 def acc_true(t):
@@ -84,7 +75,7 @@ def bridge_for(station):
         pub = wb.WatchPublisher(sess, WatchProfile(watch_id, consent, name if consent else None),
                                 rate_hz=rate_hz).start()
         made.append((pub, sess))
-        wait_for(lambda: watch_id in station.link.statuses)
+        wait_until(lambda: watch_id in station.link.statuses)
         return wb.Bridge(pub, wb.Resampler(rate_hz, use_mag=use_mag), what=watch_id)
 
     yield make
@@ -123,7 +114,7 @@ def test_a_csv_in_g_and_deg_per_s_arrives_in_si_units_at_a_steady_rate_with_its_
     bridge = bridge_for("phone1")
     t0 = 1765630000.0
     sent = wb.replay(bridge, readings, speed=0, t0_unix=t0)
-    batches = wait_for(lambda: (b := station.batches("phone1")) and len(b) >= sent and b)
+    batches = wait_until(lambda: (b := station.batches("phone1")) and len(b) >= sent and b)
     assert len(batches) == sent
     assert [b.seq for b in batches] == list(range(sent))
     assert all(b.rate_hz == 50.0 and b.mag_ut is None for b in batches)
@@ -136,7 +127,7 @@ def test_a_csv_in_g_and_deg_per_s_arrives_in_si_units_at_a_steady_rate_with_its_
     assert np.abs(gyro - gyro_true(rec)).max() < 0.01  # deg/s -> rad/s
     assert len(rec) > 0.9 * 50 * (t[-1] - t[0] - 1.0)
     assert station.link.stats["errors"] == {}
-    assert wait_for(lambda: station.link.profiles.get("phone1")) == WatchProfile("phone1", True, "Ana")
+    assert wait_until(lambda: station.link.profiles.get("phone1")) == WatchProfile("phone1", True, "Ana")
 
 
 def test_a_csv_whose_unit_is_wrong_or_column_missing_is_refused_with_a_clear_message(tmp_path, station,
@@ -215,7 +206,7 @@ def test_phyphox_remote_access_is_polled_into_steady_batches_on_the_phone_clock(
     assert "/control" in twin.requests and "/time" in twin.requests
     for kind in ("malformed", "missing_buffer"):
         assert kind in caplog.text  # each fault: one clear line, the bridge went on
-    batches = wait_for(lambda: (b := station.batches("phy1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+    batches = wait_until(lambda: (b := station.batches("phy1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
     assert [b.seq for b in batches] == list(range(len(batches)))
     ts, acc, gyro = samples_of(batches)
     start = twin.events[0]
@@ -238,17 +229,17 @@ def test_a_paused_phyphox_run_resumes_on_the_phone_clock_with_the_pause_left_out
                               kwargs={"interval_s": 0.05, "start": True, "stop": stop})
     runner.start()
     try:
-        assert wait_for(lambda: twin.experiment_time() > 1.2)
+        assert wait_until(lambda: twin.experiment_time() > 1.2)
         twin.control("stop")  # the user taps pause ...
         time.sleep(1.0)
         twin.control("start")  # ... and play again: experiment time goes on from where it stopped
-        assert wait_for(lambda: twin.experiment_time() > 2.6)
+        assert wait_until(lambda: twin.experiment_time() > 2.6)
     finally:
         stop.set()
         runner.join(10)
         twin.close()
     bridge.flush()
-    batches = wait_for(lambda: (b := station.batches("phy3")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+    batches = wait_until(lambda: (b := station.batches("phy3")) and b[-1].seq == bridge.publisher.seq - 1 and b)
     ts, acc, gyro = samples_of(batches)
     starts = [e for e in twin.events if e["event"] == "START"]
     pause = next(e for e in twin.events if e["event"] == "PAUSE")
@@ -305,7 +296,7 @@ def test_sensor_logger_pushes_become_batches_and_bad_pushes_are_refused(station,
                 assert post(rx.url, json.dumps(m).encode()) == 200
         assert "missing_field" in caplog.text and "not JSON" in caplog.text
         bridge.flush()
-        batches = wait_for(lambda: (b := station.batches("sl1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
+        batches = wait_until(lambda: (b := station.batches("sl1")) and b[-1].seq == bridge.publisher.seq - 1 and b)
     finally:
         rx.close()
     ts, acc, gyro = samples_of(batches)
@@ -383,7 +374,7 @@ def test_the_command_replays_a_csv_to_a_station(tmp_path, station):
                         station.endpoint, "--watch-id", "cli1", "--consent", "--name", "Bo", "--speed", "0"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    batches = wait_for(lambda: len(station.batches("cli1")) >= 10 and station.batches("cli1"))
+    batches = wait_until(lambda: len(station.batches("cli1")) >= 10 and station.batches("cli1"))
     assert batches and batches[0].n == 5 and batches[0].rate_hz == 50.0
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "watch-bridge", "--csv", str(path), "--connect",
                         station.endpoint, "--watch-id", "cli2", "--acc-unit", "g"],

@@ -342,7 +342,7 @@ def test_merged_delivery_keeps_every_sample_in_order_and_counts_wire_batches():
         w = SimWatch(sess, "w14").start()
         assert wait_until(lambda: "w14" in s.link.statuses)
         warm = wp.encode_imu(ImuBatch("w14", 499, 199.9, 50.0, *wrist_model("still")(0.0, 5, 50.0)))
-        assert wait_until(lambda: w.send_raw(warm) or s.link.counts["delivered"], step_s=0.2)
+        assert wait_until(lambda: w.send_raw(warm) or s.link.counts["delivered"], period_s=0.2)
         before = s.link.counts["delivered"]
         src = wrist_model("walk", seed=5)
         acc_all = []
