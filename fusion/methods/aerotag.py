@@ -564,7 +564,16 @@ class AeroTagMatcher(StepMatcher):
         if len(moving):
             hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
             logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
+        logz += self._extra_log_lr(t_s, step, sel, w)
         self._lag_map[sel] = self.A[sel].argmax(axis=-1)
+        self._accumulate(step, sel, w, logz)
+
+    def _extra_log_lr(self, t_s: float, step: list[VideoObs], sel, w: np.ndarray) -> np.ndarray | float:
+        """Further evidence per (track, watch) for this step, at each pair's lag before it (a method's hook)."""
+        return 0.0
+
+    def _accumulate(self, step: list[VideoObs], sel, w: np.ndarray, logz: np.ndarray) -> None:
+        """Add the step's evidence `logz` (tracks x watches) to each pair's story."""
         # identity switch: "the track wears w now" either continues, or the tracker swapped ids
         # since the last step and the track's best story so far (or none) pays switch_nats.
         # "Nobody" (no watch, or a watch out of sight) is a story too, with likelihood ratio 1.

@@ -136,35 +136,10 @@ class PairwiseMatcher(AeroTagMatcher):
         dt = h[k][0] - h[j][0]
         return math.hypot(h[k][1] - h[j][1], h[k][2] - h[j][2]) / dt if dt > 0 else math.nan
 
-    def _update_evidence(self, t_s, step, rows, pv) -> None:
-        pi = self._prior_sum / self._prior_sum.sum()
-        pw = self._watch_vectors(t_s)
-        lr = self._step_lr(step, rows, pv, pw, pi)
-        dt = np.array([t_s - self._last_settle.get(o.track_id, t_s - self.evidence_step_s) for o in step])
-        w = np.clip(dt / self.evidence_step_s, 0.05, 1.0)
-        for o in step:
-            self._last_settle[o.track_id] = t_s
-        if (w < 1.0).any():
-            lr **= w[:, None, None]
-        sel = self._as_index(rows)
-        a = self.A[sel]
-        nl = a.shape[-1]
-        post = _matmul(a.reshape(-1, nl), self._T)
-        post *= lr.reshape(-1, nl)
-        z = post @ self._ones
-        if isinstance(sel, slice):  # a is a view of A: normalise straight into it
-            np.divide(post, z[:, None], out=a.reshape(-1, nl))
-        else:
-            post /= z[:, None]
-            self.A[sel] = post.reshape(a.shape)
-        logz = np.log(z).reshape(a.shape[:2])
-        lag_cells = self._lag_map[sel]
-        moving, hv = self._moving(t_s, step)
-        if len(moving):
-            hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
-            logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
-        logz += w[:, None] * self._motion_log_lr(t_s, step, lag_cells)
-        self._lag_map[sel] = self.A[sel].argmax(axis=-1)
+    def _extra_log_lr(self, t_s, step, sel, w):
+        return w[:, None] * self._motion_log_lr(t_s, step, self._lag_map[sel])
+
+    def _accumulate(self, step, sel, w, logz) -> None:
         prev = self.C[sel]
         if self.swap_nats is not None:
             # trackers swap ids where people meet: near another track, a track may since have taken
