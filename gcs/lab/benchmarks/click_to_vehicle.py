@@ -44,13 +44,14 @@ def run(args: argparse.Namespace) -> int:
     sim = SimVehicle("udpin://127.0.0.1:0").start()
     cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{sim.port}"
     arrived: list[tuple[int, float]] = []
-    real_command = sim._command
+    on_command = sim.MESSAGES["COMMAND_LONG"]
 
-    def timed_command(m, is_int):  # the vehicle's receive path: stamp each command as it arrives
+    def timed_command(vehicle, m):  # the vehicle's receive path: stamp each command as it arrives
         arrived.append((m.command, time.time() * 1000.0))
-        real_command(m, is_int)
+        on_command(vehicle, m)
 
-    sim._command = timed_command
+    # the vehicle routes messages by its table: this instance's table times the commands on their way in
+    sim.MESSAGES = {**sim.MESSAGES, "COMMAND_LONG": timed_command, "COMMAND_INT": timed_command}
     holder: dict = {}
 
     def station_main() -> None:
