@@ -131,7 +131,7 @@ def test_typed_waypoints_saved_and_uploaded_to_the_vehicle(st, ctx, plans):
         set_field(page, "Plan name", "field")
         page.get_by_role("button", name="Upload to vehicle", exact=True).click()
         wait(lambda: [i.command for i in st.sim.mission] == [16, 16, 20], "the vehicle holding the 3 items")
-        assert "uploading field.plan" in status_text(page)
+        page.locator("[data-aerotag=mission-status]").filter(has_text="uploading field.plan").wait_for(timeout=30_000)
         saved = load_plan(plans / "field.plan")
         assert [round(i.altitude_m) for i in saved.items[:2]] == [25, 25]
         home = st.holder["station"].state.vehicle.home

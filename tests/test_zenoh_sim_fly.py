@@ -51,8 +51,9 @@ def test_gcs_sim_world_reaches_the_flying_station_over_zenoh_only():
                         "aerotag/sim/drone1/truth", lambda s: truth.append(json.loads(s.payload.to_bytes()))))
                 if not sub._sub.queue.empty():
                     frames.append(sub.get_nowait())
-                if (len(frames) >= 3 and len(station.state.profiles) == 3 and len(truth) > 3
-                        and all(w.online for w in station.state.watches.values())):
+                # a frame gets its camera pose once the vehicle's telemetry has arrived over MAVLink
+                if (len(frames) >= 3 and frames[-1].camera is not None and len(station.state.profiles) == 3
+                        and len(truth) > 3 and all(w.online for w in station.state.watches.values())):
                     break
             truth[0].undeclare()
             station.stop()
