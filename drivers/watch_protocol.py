@@ -286,6 +286,7 @@ def decode_imu_many(payloads: list[bytes], watch_ids: list[str]) -> tuple[list[I
             rejected.extend(idx)
             continue
         m = len(idx)
+        idx_a = np.array(idx, np.int64)
         buf = b"".join([payloads[i] for i in idx])
         a = np.frombuffer(buf, np.uint8).reshape(m, size)
         h = np.frombuffer(a[:, :HEADER_SIZE].tobytes(), _HEADER_DTYPE)
@@ -305,12 +306,14 @@ def decode_imu_many(payloads: list[bytes], watch_ids: list[str]) -> tuple[list[I
                   & (~has_battery | (np.isfinite(battery) & (battery >= 0.0) & (battery <= 100.0))))
         crc = np.frombuffer(a[:, size - CRC_SIZE:].tobytes(), "<u4")
         view = memoryview(buf)
-        for r in np.flatnonzero(ok):
-            start = int(r) * size
-            wid = watch_ids[idx[r]].encode("ascii", "replace")
-            if (zlib.crc32(view[start:start + size - CRC_SIZE]) != crc[r] or id_len[r] != len(wid)
-                    or view[start + HEADER_SIZE:start + HEADER_SIZE + len(wid)] != wid):
-                ok[r] = False
+        body = size - CRC_SIZE
+        ok &= np.array([zlib.crc32(view[s:s + body]) for s in range(0, m * size, size)], np.uint32) == crc
+        wids = [watch_ids[i].encode("ascii", "replace") for i in idx]
+        ok &= id_len == np.array([len(w) for w in wids])
+        for li in np.unique(id_len[ok]).tolist():  # one id length per watch fleet in practice
+            sel = np.flatnonzero(ok & (id_len == li))
+            want = np.frombuffer(b"".join([wids[int(r)] for r in sel]), np.uint8).reshape(len(sel), li)
+            ok[sel] &= (a[sel, HEADER_SIZE:HEADER_SIZE + li] == want).all(axis=1)
         rows = np.flatnonzero(ok)
         rejected.extend(idx[int(r)] for r in np.flatnonzero(~ok))
         if not len(rows):
@@ -329,7 +332,7 @@ def decode_imu_many(payloads: list[bytes], watch_ids: list[str]) -> tuple[list[I
                 if not len(sel):
                     continue
             out.append(ImuRows(
-                index=np.array([idx[int(r)] for r in sel]), seq=h["seq"][sel].astype(np.int64),
+                index=idx_a[sel], seq=h["seq"][sel].astype(np.int64),
                 t_watch_s=h["t_watch"][sel].astype(np.float64), rate_hz=rate[sel],
                 battery_pct=np.where(has_battery[sel], battery[sel], np.nan),
                 samples=samples.astype(np.float32, copy=False)))

@@ -72,7 +72,7 @@ class WatchLink:
                  fetch_profiles: bool = True, reorder_window: int = 8, hold_s: float = 0.3,
                  silence_s: float = 3.0, profile_timeout_s: float = 2.0, profile_tries: int = 3,
                  subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.05,
-                 inbox_bytes: int = 64 * 2 ** 20, receive: str = "callback") -> None:
+                 inbox_bytes: int = 64 * 2 ** 20, receive: str = "channel") -> None:
         if receive not in ("callback", "channel"):
             raise ValueError(f"receive '{receive}' is not one of callback, channel")
         self.receive = receive
@@ -117,6 +117,7 @@ class WatchLink:
         self._last_drain_s = -1e18
         self._window: dict[str, list[ImuBatch]] | None = None  # batches of the window being decoded (merge)
         self._decoder: threading.Thread | None = None
+        self._pull_from = 0  # the watch the next pull starts with (fair when a window's budget runs out)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -225,32 +226,45 @@ class WatchLink:
                 self._drain_lock.release()
 
     def _decode_loop(self) -> None:
-        """Drains what waits when no new batch comes to do it (a quiet link, the channel path)."""
+        """Pulls the channels every `window_s` (the channel path) and drains what a quiet link leaves
+        in the inbox; with a backlog, window after window without waiting."""
         while not self._stop_decoding.wait(self.window_s):
             try:
-                self.drain()
+                while self.drain() and not self._stop_decoding.is_set():
+                    pass
             except Exception:  # noqa: BLE001  the link must outlive any one bad window
                 log.exception("watch link: decoding a window of IMU batches failed")
 
-    def drain(self) -> None:
-        """Decode and deliver what waits now (the link does it every `window_s` by itself)."""
+    def drain(self) -> bool:
+        """Decode and deliver what waits now (the link does it every `window_s` by itself). True when
+        the channels hold more than one window takes (a backlog): call again."""
         with self._drain_lock:
-            self._drain_window()
+            return self._drain_window()
 
-    def _drain_window(self) -> None:
+    def _drain_window(self) -> bool:
         with self._inbox_lock:
             items, self._inbox = self._inbox, []
             overflow, self._inbox_overflow = self._inbox_overflow, 0
             self._inbox_size = 0
             self._last_drain_s = self.clock()
-        if self.receive == "channel":
-            items.extend(self._pull_channels())
-        if not items and not overflow:
-            return
+        ids: list[str] = []
+        payloads: list[bytes] = []
+        arrivals: list[float] = []
+        for key, payload, now in items:
+            key_id = self._key_id(key)
+            if key_id is None:
+                self._bad("bad_key", None, f"key {key!r}")
+                continue
+            ids.append(key_id)
+            payloads.append(payload)
+            arrivals.append(now)
+        pulled, more = self._pull_channels(ids, payloads, arrivals) if self.receive == "channel" else (0, False)
+        if not items and not pulled and not overflow:
+            return False
         with self._lock:
             if self._closed:
-                return
-            self.counts["received"] += len(items) + overflow
+                return False
+            self.counts["received"] += len(items) + pulled + overflow
             if overflow:
                 self.counts["dropped_overload"] += overflow
                 if "overload" not in self._logged:
@@ -259,31 +273,48 @@ class WatchLink:
                                 "counted (stats dropped_overload); the station cannot keep up", self.inbox_bytes)
             self._window = {} if self.merge else None
             try:
-                self._ingest(items)
+                self._ingest(ids, payloads, arrivals)
             finally:
                 self._emit_window()
+        return more
 
-    def _pull_channels(self) -> list[tuple[str, bytes, float]]:
-        """What Zenoh queued per watch since the last window. Arrival is stamped at the pull (to
-        within `window_s`: the matcher's arrival-based clock estimate is coarse anyway). Past
-        `inbox_bytes` the rest stays queued in Zenoh (back-pressure to the watches, nothing lost)."""
+    def _pull_channels(self, ids: list[str], payloads: list[bytes], arrivals: list[float]) -> tuple[int, bool]:
+        """Append what Zenoh queued per watch since the last window: (how many, whether more waits).
+
+        A window takes at most PULL_PER_WATCH batches of a watch and PULL_PER_WINDOW in all (or
+        `inbox_bytes`), starting where the last one stopped: a backlog drains as a run of bounded
+        windows, each delivered as it is decoded, every watch served in turn, instead of one window
+        so long that nothing is delivered until it ends. What is not taken stays queued in Zenoh
+        (back-pressure to the watches, nothing lost). Arrival is stamped at the pull (to within
+        `window_s`: the matcher's arrival-based clock estimate is coarse anyway)."""
         now = self.clock()
-        out = []
+        subs = [(wid, sub) for wid, sub in self._imu_subs.items() if sub is not None]
+        if not subs:
+            return 0, False
+        first = self._pull_from % len(subs)
         size = 0
-        for wid, sub in list(self._imu_subs.items()):
-            if sub is None:
-                continue
-            key = wp.IMU_KEY.format(watch_id=wid)
-            for _ in range(CHANNEL_BATCHES):
-                smp = sub.try_recv()
+        start = len(payloads)
+        more = False
+        for j in range(len(subs)):
+            wid, sub = subs[(first + j) % len(subs)]
+            recv = sub.try_recv
+            for _ in range(PULL_PER_WATCH):
+                smp = recv()
                 if smp is None:
                     break
                 payload = smp.payload.to_bytes()
-                out.append((key, payload, now))
+                ids.append(wid)
+                payloads.append(payload)
                 size += len(payload)
-            if size > self.inbox_bytes:
+            else:
+                more = True  # this watch has more queued
+            if size > self.inbox_bytes or len(payloads) - start >= PULL_PER_WINDOW:
+                more = True
+                self._pull_from = first + j + 1
                 break
-        return out
+        pulled = len(payloads) - start
+        arrivals.extend([now] * pulled)
+        return pulled, more
 
     def _key_id(self, key: str) -> str | None:
         key_id = self._key_ids.get(key, "")
@@ -293,26 +324,23 @@ class WatchLink:
                 self._key_ids.clear()
         return key_id
 
-    def _ingest(self, items: list[tuple[str, bytes, float]]) -> None:
-        ids: list[str] = []
-        keep: list[int] = []
-        for j, (key, _, _) in enumerate(items):
-            key_id = self._key_id(key)
-            if key_id is None:
-                self._bad("bad_key", None, f"key {key!r}")
-            else:
-                keep.append(j)
-                ids.append(key_id)
-        items = [items[j] for j in keep]
-        groups, rejected = wp.decode_imu_many([it[1] for it in items], ids)
+    def _ingest(self, ids: list[str], payloads: list[bytes], arrivals: list[float]) -> None:
+        groups, rejected = wp.decode_imu_many(payloads, ids)
         for i in rejected:  # one by one, for decode_imu to say what is wrong
-            self._ingest_one(ids[i], items[i][1], items[i][2])
+            self._ingest_one(ids[i], payloads[i], arrivals[i])
+        if self.merge and len(groups) == 1:
+            self._ingest_runs(groups[0], ids, arrivals)
+            return
         rows = [(i, g, r) for g in groups for r, i in enumerate(g.index.tolist())]
         if len(groups) > 1:
             rows.sort(key=lambda x: x[0])  # arrival order, as one by one
+        self._ingest_rows(rows, ids, arrivals)
+
+    def _ingest_rows(self, rows: list[tuple[int, wp.ImuRows, int]], ids: list[str], arrivals: list[float]) -> None:
+        """Row by row: status, sequence, delivery of one wire batch at a time."""
         seq_state, counts = self._seq, self.counts
         for i, g, r in rows:
-            wid, now = ids[i], items[i][2]
+            wid, now = ids[i], arrivals[i]
             self._see(wid, now, battery_pct=float(g.battery_pct[r]))
             batch = _batch_of(wid, (g, r), now)
             st = seq_state.get(wid)
@@ -325,6 +353,58 @@ class WatchLink:
                 self._out(batch)
             else:
                 self._sequence(wid, batch, now)
+
+    def _ingest_runs(self, g: wp.ImuRows, ids: list[str], arrivals: list[float]) -> None:
+        """The merged delivery of one window, per watch rather than per wire batch: each watch's rows
+        that simply continue it (online, the expected seq next, nothing pending, contiguous in time,
+        as `_continues` merges) become ImuBatches sliced from one array without a per-batch object;
+        any other watch's rows of the window go through `_ingest_rows`."""
+        index = g.index.tolist()
+        runs: dict[str, list[int]] = {}
+        for r, i in enumerate(index):
+            runs.setdefault(ids[i], []).append(r)
+        lens = [len(v) for v in runs.values()]
+        m = len(index)
+        order = np.fromiter((r for v in runs.values() for r in v), np.int64, m)
+        starts = np.cumsum([0, *lens[:-1]])
+        pos = np.arange(m) - np.repeat(starts, lens)  # place in the watch's run
+        head = np.arange(m) - pos % MAX_MERGE  # first row of its merged batch
+        seq, t, rate = g.seq[order], g.t_watch_s[order], g.rate_hz[order]
+        n = g.samples.shape[1]
+        with np.errstate(invalid="ignore"):
+            fits = (((seq - np.repeat(seq[starts], lens)) % _SEQ_MOD == pos) & (rate == rate[head])
+                    & (np.abs((t - t[head]) * rate[head] - (pos % MAX_MERGE) * n) < 0.5 * n))
+        run_fits = (np.add.reduceat(~fits, starts) == 0).tolist()
+        samples = g.samples[order]
+        battery = g.battery_pct[order].tolist()
+        arrival = [arrivals[index[r]] for r in order.tolist()]
+        seq_l = seq.tolist()
+        seq_state, statuses, counts = self._seq, self._statuses, self.counts
+        mag = samples.shape[2] == 9
+        slow: list[tuple[int, wp.ImuRows, int]] = []
+        for (wid, rows), start, length, ok in zip(runs.items(), starts.tolist(), lens, run_fits):
+            st, status = seq_state.get(wid), statuses.get(wid)
+            if not (ok and st is not None and st.next == seq_l[start] and not st.pending
+                    and status is not None and status.online):
+                slow.extend((index[r], g, r) for r in rows)
+                continue
+            end = start + length
+            for a in range(start, end, MAX_MERGE):
+                b = min(a + MAX_MERGE, end)
+                s = samples[a:b].reshape(-1, samples.shape[2])
+                self._emit(ImuBatch(wid, seq_l[a], float(t[a]), float(rate[a]), s[:, 0:3], s[:, 3:6],
+                                    s[:, 6:9] if mag else None, arrival[b - 1], battery[b - 1]))
+            st.recent.extend(seq_l[start:end])
+            st.next = (seq_l[end - 1] + 1) % _SEQ_MOD
+            counts["delivered"] += length
+            bat = battery[end - 1]
+            if bat == bat and bat != status.battery_pct:
+                statuses[wid] = WatchStatus(wid, True, arrival[end - 1], bat)
+            else:
+                self._last_seen[wid] = arrival[end - 1]
+        if slow:
+            slow.sort(key=lambda x: x[0])
+            self._ingest_rows(slow, ids, arrivals)
 
     def _ingest_one(self, key_id: str, payload: bytes, now: float) -> None:
         try:
@@ -561,6 +641,8 @@ def _merged(run: list[ImuBatch]) -> ImuBatch:
 # channel blocks Zenoh's receiving thread (back-pressure to the watches' publishers, nothing lost
 # here), so it is sized for a stall of the station, not for steady state.
 CHANNEL_BATCHES = 256
+PULL_PER_WATCH = 16  # a watch's batches taken in one window at most (1.6 s of a 10 Hz watch)
+PULL_PER_WINDOW = 4096  # batches decoded in one window at most (~0.4 s of 1000 watches)
 MAX_MERGE = 10  # batches in one merged ImuBatch at most (the bus's max_merge)
 
 
