@@ -1,10 +1,14 @@
-"""Zenoh watch ingest: N simulated watches at 50 Hz in one process, the station's WatchLink in another.
+"""Zenoh watch ingest: N simulated watches at 50 Hz in one process, the station's ingest in another.
 
-Reports, per N: batches/s and samples/s delivered, p50/p99 latency (last sample's watch time to the
-decoded ImuBatch, both on this host's clock), the station's CPU (all its threads, Zenoh's included,
-as a share of one core), the watches' CPU, and loss (sent minus delivered, after a drain). Goal
-(issue 3): 1000 watches at 50 Hz with zero loss on under one core; issue 18: in <= 0.5 core with p99
-<= 500 ms. The link runs as the station runs it (`merge=True`; `--no-merge` for one object per batch).
+The station's side is what the watches stage runs: the WatchLink (`merge=True`, channel receive)
+handing its events to an event loop through the stage's Handoff, which publishes them on a Bus
+whose "imu" subscriber drains every 0.5 s as the posture stage does (`--link-only`: the link and a
+listener, nothing after it). Reports, per N: batches/s and samples/s delivered, p50/p99 latency
+(last sample's watch time to the batch reaching the bus on the loop, or the link's listener with
+`--link-only`; both on this host's clock), the station process's CPU (every thread of it: Zenoh's,
+the link's decoder, the loop; the watches run in a child process, not counted), the watches' CPU,
+and loss (sent minus what the consumer got, after a drain). Goal (issue 3): 1000 watches at 50 Hz
+with zero loss on under one core; issue 18: in <= 0.5 core with p99 <= 500 ms.
 
 Watches batch their samples as a Wear OS app does (`--batch-hz`, default 10: 5 samples a batch);
 `--batch-hz 50` is the worst case of one sample per message.
@@ -33,6 +37,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-merge", action="store_true",
                    help="deliver one ImuBatch per wire batch (the library default) instead of merging "
                         "a watch's batches of a decode window (the station's way)")
+    p.add_argument("--receive", choices=("channel", "callback"), default="channel",
+                   help="how the link takes samples from Zenoh (default channel, the station's)")
+    p.add_argument("--link-only", action="store_true",
+                   help="measure the WatchLink alone, without the stage's hand-off and the bus")
 
 
 # ---------------------------------------------------------------- the watches' process
@@ -82,25 +90,70 @@ def _publisher(endpoint: str, n_watches: int, rate_hz: float, batch_hz: float, d
 
 # ---------------------------------------------------------------- the station's side
 
-def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: bool = True) -> dict:
+class _StationSide:
+    """The watches stage's path after the link: Handoff -> event loop -> Bus "imu" -> a consumer
+    draining every CONSUMER_PERIOD_S (the posture stage's period), counting the samples it gets."""
+
+    def __init__(self, on_batch) -> None:
+        import asyncio
+
+        from gcs.bus import Bus
+        from gcs.stages._handoff import Handoff
+
+        self.loop = asyncio.new_event_loop()
+        self.bus = Bus()
+        self.samples = 0
+        self._stop = False
+
+        def deliver(item) -> None:
+            if hasattr(item, "acc_m_s2"):
+                on_batch(item)
+                self.bus.publish("imu", item)
+
+        self.handoff = Handoff(self.loop, deliver)
+        self._thread = threading.Thread(target=self._run, name="bench-loop", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import asyncio
+
+        async def consume() -> None:
+            sub = self.bus.subscribe("imu")
+            while not self._stop:
+                await asyncio.sleep(CONSUMER_PERIOD_S)
+                self.samples += sum(b.n for b in sub.drain())
+
+        self.loop.run_until_complete(consume())
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=5)
+
+
+CONSUMER_PERIOD_S = 0.5
+STUCK_S = 10.0  # the drain ends when nothing more is delivered for this long
+
+
+def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: bool = True,
+             receive: str = "channel", link_only: bool = False) -> dict:
     from drivers.zenoh_session import free_tcp_endpoint, make_config, open_session
     from drivers.zenoh_watch import WatchLink
 
     endpoint = free_tcp_endpoint()
     session = open_session(make_config(listen=[endpoint]))
-    link = WatchLink(session, fetch_profiles=False, merge=merge,  # merge: as the station runs it
-                     receive=os.environ.get("AEROTAG_WATCH_RECEIVE", "callback"))
+    link = WatchLink(session, fetch_profiles=False, merge=merge, receive=receive)  # as the station runs it
     lat: list[float] = []
-    lock = threading.Lock()
     measuring = threading.Event()
     k = max(1, int(round(rate_hz / batch_hz)))
 
-    def on_event(item) -> None:
+    def on_batch(item) -> None:
         # a merged batch's first wire batch waited longest: its last sample is at t_watch + (k-1)/rate
-        if measuring.is_set() and hasattr(item, "acc_m_s2"):
+        if measuring.is_set():
             lat.append(time.time() - (item.t_watch_s + (k - 1) / item.rate_hz))
 
-    link.add_listener(on_event)
+    station = None if link_only else _StationSide(on_batch)
+    link.add_listener((lambda item: hasattr(item, "acc_m_s2") and on_batch(item)) if station is None
+                      else station.handoff.put)
     link.start()
     proc = subprocess.Popen([sys.executable, "-m", "gcs.lab.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
                              str(n), str(rate_hz), str(batch_hz), str(duration_s)],
@@ -113,8 +166,11 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
             time.sleep(0.05)
         time.sleep(1.0)  # let the subscriptions reach the watches' side
         online = link.stats["online"]
-        with lock:
-            delivered0 = link.counts["delivered"]
+
+        def delivered_now() -> int:  # wire batches: what the consumer got, in samples / k
+            return link.counts["delivered"] if station is None else station.samples // k
+
+        delivered0 = delivered_now()
         measuring.set()
         cpu0, t0 = time.process_time(), time.monotonic()
         proc.stdin.write("go\n")
@@ -122,8 +178,8 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
         pub = json.loads(proc.stdout.readline())
         t_sent = time.monotonic()
         last, stuck_since = -1, time.monotonic()
-        while time.monotonic() - stuck_since < 2.0:  # drain the backlog until nothing more comes
-            delivered = link.counts["delivered"] - delivered0
+        while time.monotonic() - stuck_since < STUCK_S:  # drain the backlog until nothing more comes
+            delivered = delivered_now() - delivered0
             if delivered >= pub["sent"]:
                 break
             if delivered != last:
@@ -133,7 +189,7 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
         drain_s = time.monotonic() - t_sent
         wall = time.monotonic() - t0
         cpu = time.process_time() - cpu0
-        delivered = link.counts["delivered"] - delivered0
+        delivered = delivered_now() - delivered0
         proc.stdin.write("done\n")
         proc.stdin.flush()
         proc.wait(timeout=30)
@@ -141,10 +197,13 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
         if proc.poll() is None:
             proc.kill()
         link.close()
+        if station is not None:
+            station.close()
         session.close()
     lat_ms = np.array(lat) * 1000 if lat else np.array([np.nan])
     return {
-        "watches": n, "merge": merge, "online": online, "rate_hz": rate_hz, "batch_hz": batch_hz, "samples_per_batch": k,
+        "watches": n, "merge": merge, "receive": receive, "path": "link" if link_only else "station",
+        "online": online, "rate_hz": rate_hz, "batch_hz": batch_hz, "samples_per_batch": k,
         "sent": pub["sent"], "delivered": delivered, "lost": pub["sent"] - delivered,
         "send_rate_msgs_s": round(pub["sent"] / pub["wall_s"]), "target_msgs_s": round(n * batch_hz),
         "msgs_s": round(delivered / pub["wall_s"]), "samples_s": round(delivered * k / pub["wall_s"]),
@@ -162,7 +221,8 @@ def run(args: argparse.Namespace) -> int:
           f"{'p50 ms':>7} {'p99 ms':>7} {'station':>8} {'us/msg':>7} {'watches':>8} {'drain s':>7} {'lost':>5}")
     for batch_hz in args.batch_hz:
         for n in args.watches:
-            r = _one_run(n, args.rate, batch_hz, args.duration, merge=not args.no_merge)
+            r = _one_run(n, args.rate, batch_hz, args.duration, merge=not args.no_merge, receive=args.receive,
+                         link_only=args.link_only)
             results.append(r)
             print(f"{r['watches']:>7} {batch_hz:>7.0f} {r['target_msgs_s']:>8} {r['send_rate_msgs_s']:>7} "
                   f"{r['msgs_s']:>7} {r['samples_s']:>9} {r['latency_p50_ms']:>7} {r['latency_p99_ms']:>7} "
