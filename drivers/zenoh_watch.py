@@ -328,10 +328,18 @@ class WatchLink:
         groups, rejected = wp.decode_imu_many(payloads, ids)
         for i in rejected:  # one by one, for decode_imu to say what is wrong
             self._ingest_one(ids[i], payloads[i], arrivals[i])
-        if self.merge and len(groups) == 1:
-            self._ingest_runs(groups[0], ids, arrivals)
-            return
-        rows = [(i, g, r) for g in groups for r, i in enumerate(g.index.tolist())]
+        if self.merge:
+            # a watch whose layout changed within the window (its rows in two groups) goes row by row
+            mixed: set[str] = set()
+            if len(groups) > 1:
+                seen: set[str] = set()
+                for g in groups:
+                    mine = {ids[i] for i in g.index.tolist()}
+                    mixed |= mine & seen
+                    seen |= mine
+            rows = [row for g in groups for row in self._ingest_runs(g, ids, arrivals, mixed)]
+        else:
+            rows = [(i, g, r) for g in groups for r, i in enumerate(g.index.tolist())]
         if len(groups) > 1:
             rows.sort(key=lambda x: x[0])  # arrival order, as one by one
         self._ingest_rows(rows, ids, arrivals)
@@ -354,11 +362,13 @@ class WatchLink:
             else:
                 self._sequence(wid, batch, now)
 
-    def _ingest_runs(self, g: wp.ImuRows, ids: list[str], arrivals: list[float]) -> None:
-        """The merged delivery of one window, per watch rather than per wire batch: each watch's rows
-        that simply continue it (online, the expected seq next, nothing pending, contiguous in time,
-        as `_continues` merges) become ImuBatches sliced from one array without a per-batch object;
-        any other watch's rows of the window go through `_ingest_rows`."""
+    def _ingest_runs(self, g: wp.ImuRows, ids: list[str], arrivals: list[float],
+                     mixed: set[str]) -> list[tuple[int, wp.ImuRows, int]]:
+        """The merged delivery of one window's rows of one layout, per watch rather than per wire
+        batch: each watch's rows that simply continue it (online, the expected seq next, nothing
+        pending, contiguous in time, as `_continues` merges) become ImuBatches sliced from one array
+        without a per-batch object. Returns the other rows (and those of `mixed` watches), for
+        `_ingest_rows`."""
         index = g.index.tolist()
         runs: dict[str, list[int]] = {}
         for r, i in enumerate(index):
@@ -385,7 +395,7 @@ class WatchLink:
         for (wid, rows), start, length, ok in zip(runs.items(), starts.tolist(), lens, run_fits):
             st, status = seq_state.get(wid), statuses.get(wid)
             if not (ok and st is not None and st.next == seq_l[start] and not st.pending
-                    and status is not None and status.online):
+                    and status is not None and status.online and wid not in mixed):
                 slow.extend((index[r], g, r) for r in rows)
                 continue
             end = start + length
@@ -402,9 +412,7 @@ class WatchLink:
                 statuses[wid] = WatchStatus(wid, True, arrival[end - 1], bat)
             else:
                 self._last_seen[wid] = arrival[end - 1]
-        if slow:
-            slow.sort(key=lambda x: x[0])
-            self._ingest_rows(slow, ids, arrivals)
+        return slow
 
     def _ingest_one(self, key_id: str, payload: bytes, now: float) -> None:
         try:

@@ -359,3 +359,58 @@ def test_merged_delivery_keeps_every_sample_in_order_and_counts_wire_batches():
     assert len(got) < 10  # merged: fewer objects than wire batches
     assert got[0].seq == 500 and got[0].t_watch_s == pytest.approx(200.0)
     np.testing.assert_allclose(np.concatenate([b.acc_m_s2 for b in got]), np.concatenate(acc_all), rtol=1e-6)
+
+
+def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_disorder():
+    """Twelve watches sending fast into long decode windows (the station's merged delivery, runs longer
+    than a merged batch may hold): in-order watches, a swapped pair, a duplicate, a lost batch and a
+    watch that starts sending its magnetometer mid-stream. Every watch's samples come out once each,
+    in seq order, merged into fewer batches than were sent, each starting at its first wire batch."""
+    s = Station(merge=True, window_s=0.3).start()
+    sess = open_session(make_config(connect=[s.endpoint]))
+    ids = [f"m{i:02d}" for i in range(12)]
+
+    def payload(wid, seq, mag=False):
+        v = np.arange(5, dtype=np.float32) + seq * 10 + ids.index(wid) * 1000  # says which sample it is
+        acc = np.stack([v, v, v], axis=1)
+        return wp.encode_imu(ImuBatch(wid, seq, seq * 0.1, 50.0, acc, -acc, acc * 0.5 if mag else None,
+                                      battery_pct=80.0 - seq * 0.1))
+
+    orders = {wid: list(range(100, 125)) for wid in ids}
+    orders["m08"][3], orders["m08"][4] = orders["m08"][4], orders["m08"][3]
+    orders["m09"].insert(6, 105)
+    orders["m10"].remove(107)
+    try:
+        watches = [SimWatch(sess, wid).start() for wid in ids]
+        assert wait_until(lambda: all(wid in s.link.statuses for wid in ids))
+        for w, wid in zip(watches, ids):  # until each watch's subscription is up: 100 comes next
+            assert wait_until(lambda: w.send_raw(payload(wid, 99)) or any(b.seq == 99 for b in s.batches(wid)),
+                              period_s=0.2)
+        before, received = s.link.counts["delivered"], s.link.counts["received"]
+        for k in range(26):  # round robin, as fast as the sessions take them
+            for w, wid in zip(watches, ids):
+                if k < len(orders[wid]):
+                    seq = orders[wid][k]
+                    w.send_raw(payload(wid, seq, mag=wid == "m11" and seq >= 112))
+        unique = sum(len(set(o)) for o in orders.values())
+        assert wait_until(lambda: s.link.counts["received"] - received >= sum(map(len, orders.values())))
+        assert wait_until(lambda: s.link.poll(time.monotonic() + 1.0)
+                          or s.link.counts["delivered"] - before == unique, timeout_s=10)
+        for w in watches:
+            w.close()
+    finally:
+        sess.close()
+        s.close()
+    got = [b for b in s.batches() if b.seq >= 100]
+    assert len(got) < unique
+    for wid in ids:
+        mine = [b for b in got if b.watch_id == wid]
+        want = sorted(set(orders[wid]))
+        expect = np.concatenate([np.arange(5) + q * 10 + ids.index(wid) * 1000 for q in want])
+        np.testing.assert_array_equal(np.concatenate([b.acc_m_s2[:, 0] for b in mine]), expect, err_msg=wid)
+        starts = [b.seq for b in mine]
+        assert starts == sorted(starts) and set(starts) <= set(want), wid
+        for b in mine:
+            assert b.t_watch_s == pytest.approx(b.seq * 0.1) and b.n <= 50, wid
+        assert all((b.mag_ut is not None) == (b.seq >= 112) for b in mine) if wid == "m11" else True
+    assert s.link.counts["duplicate"] >= 1 and s.link.counts["lost"] == 1
