@@ -71,7 +71,7 @@ class WatchLink:
     def __init__(self, session: Any, *, station_id: str = "gcs1", clock: Callable[[], float] | None = None,
                  fetch_profiles: bool = True, reorder_window: int = 8, hold_s: float = 0.3,
                  silence_s: float = 3.0, profile_timeout_s: float = 2.0, profile_tries: int = 3,
-                 subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.05,
+                 subscribe: str = "per_watch", merge: bool = False, window_s: float = 0.1,
                  inbox_bytes: int = 64 * 2 ** 20, receive: str = "channel") -> None:
         if receive not in ("callback", "channel"):
             raise ValueError(f"receive '{receive}' is not one of callback, channel")
@@ -99,6 +99,8 @@ class WatchLink:
         self._seq: dict[str, _WatchSeq] = {}
         self._key_ids: dict[str, str | None] = {}
         self._listeners: list[Listener] = []
+        self._many_listeners: list[Callable[[list[WatchEvent]], None]] = []
+        self._window_events: list[WatchEvent] | None = None  # a window's events, for _many_listeners
         self._lock = threading.RLock()
         self._logged: set[str] = set()
         self._handles: list[Any] = []
@@ -168,6 +170,12 @@ class WatchLink:
         with self._lock:
             self._listeners.append(fn)
 
+    def add_many_listener(self, fn: Callable[[list[WatchEvent]], None]) -> None:
+        """fn(events) with a decode window's events at once, in order (and any event outside a window
+        alone in its list): one call per window instead of one per event."""
+        with self._lock:
+            self._many_listeners.append(fn)
+
     @property
     def stats(self) -> dict[str, Any]:
         with self._lock:
@@ -193,6 +201,18 @@ class WatchLink:
         for fn in self._listeners:
             try:
                 fn(item)
+            except Exception:
+                log.exception("watch link listener failed")
+        if self._many_listeners:
+            if self._window_events is not None:
+                self._window_events.append(item)
+            else:
+                self._emit_many([item])
+
+    def _emit_many(self, items: list[WatchEvent]) -> None:
+        for fn in self._many_listeners:
+            try:
+                fn(items)
             except Exception:
                 log.exception("watch link listener failed")
 
@@ -272,10 +292,14 @@ class WatchLink:
                     log.warning("watch link: the inbox is full (%d bytes): IMU batches are dropped and "
                                 "counted (stats dropped_overload); the station cannot keep up", self.inbox_bytes)
             self._window = {} if self.merge else None
+            self._window_events = [] if self._many_listeners else None
             try:
                 self._ingest(ids, payloads, arrivals)
             finally:
                 self._emit_window()
+                events, self._window_events = self._window_events, None
+                if events:
+                    self._emit_many(events)
         return more
 
     def _pull_channels(self, ids: list[str], payloads: list[bytes], arrivals: list[float]) -> tuple[int, bool]:

@@ -196,7 +196,8 @@ def test_merged_batch_time_never_drifts_more_than_half_a_batch_from_the_watch_st
 
 # ---------------------------------------------------------------- the watch link -> loop hand-off
 
-def test_handoff_from_threads_merges_per_watch_while_the_loop_is_busy_and_keeps_order():
+@pytest.mark.parametrize("many", [False, True], ids=["put", "put_many"])
+def test_handoff_from_threads_merges_per_watch_while_the_loop_is_busy_and_keeps_order(many):
     import threading
 
     from fusion.types import WatchStatus
@@ -207,12 +208,17 @@ def test_handoff_from_threads_merges_per_watch_while_the_loop_is_busy_and_keeps_
         h = Handoff(asyncio.get_running_loop(), got.append)
         feed = batches("w1", 0, 20) + batches("w2", 0, 20)
 
+        def put(items):  # a link's window at once, or event by event
+            if many:
+                h.put_many(items)
+            else:
+                for item in items:
+                    h.put(item)
+
         def producer():
-            for b in feed[:20]:
-                h.put(b)
-            h.put(WatchStatus("w1", False, 1.0))
-            for b in feed[20:] + batches("w1", 20, 5):
-                h.put(b)
+            put(feed[:20])
+            put([WatchStatus("w1", False, 1.0)] + feed[20:30])
+            put(feed[30:] + batches("w1", 20, 5))
 
         t = threading.Thread(target=producer)
         t.start()

@@ -366,7 +366,10 @@ def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_dis
     than a merged batch may hold): in-order watches, a swapped pair, a duplicate, a lost batch and a
     watch that starts sending its magnetometer mid-stream. Every watch's samples come out once each,
     in seq order, merged into fewer batches than were sent, each starting at its first wire batch."""
-    s = Station(merge=True, window_s=0.3).start()
+    s = Station(merge=True, window_s=0.3)
+    windows = []  # what a listener of whole windows gets: the same events, in the same order
+    s.link.add_many_listener(windows.append)
+    s.start()
     sess = open_session(make_config(connect=[s.endpoint]))
     ids = [f"m{i:02d}" for i in range(12)]
 
@@ -414,3 +417,4 @@ def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_dis
             assert b.t_watch_s == pytest.approx(b.seq * 0.1) and b.n <= 50, wid
         assert all((b.mag_ut is not None) == (b.seq >= 112) for b in mine) if wid == "m11" else True
     assert s.link.counts["duplicate"] >= 1 and s.link.counts["lost"] == 1
+    assert [e for w in windows for e in w] == s.seen and any(len(w) > 12 for w in windows)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from fusion.types import ImuBatch
@@ -39,31 +39,40 @@ class Handoff:
 
     def put(self, item: Any) -> None:
         """From any thread."""
+        self.put_many((item,))
+
+    def put_many(self, items: Iterable[Any]) -> None:
+        """From any thread: items in order, under one lock and at most one loop wake-up."""
         with self._lock:
-            if isinstance(item, ImuBatch):
-                cost = self.co.cost(item)
-                if self.bytes + cost > self.max_bytes:
-                    self.stats["dropped_items"] += 1
-                    self.stats["dropped_samples"] += self.co.units(item)
-                else:
-                    self.bytes += cost
-                    tail = self._tail.get(item.watch_id)
-                    if (tail is not None and len(tail.items) < self.co.max_merge
-                            and self.co.can_merge(tail.items[0], tail.units, item)):
-                        tail.items.append(item)
-                        tail.units += self.co.units(item)
-                        self.stats["merged"] += 1
-                    else:
-                        entry = self._tail[item.watch_id] = _Imu(item, self.co.units(item))
-                        self._entries.append(entry)
-            else:
-                # later data of this watch must not merge into an entry queued before this event
-                self._tail.pop(getattr(item, "watch_id", None), None)
-                self._entries.append(item)
+            for item in items:
+                self._file(item)
             if self._scheduled:
                 return
             self._scheduled = True
         self.loop.call_soon_threadsafe(self.flush)
+
+    def _file(self, item: Any) -> None:
+        """Queue one item; the caller holds the lock."""
+        if isinstance(item, ImuBatch):
+            cost = self.co.cost(item)
+            if self.bytes + cost > self.max_bytes:
+                self.stats["dropped_items"] += 1
+                self.stats["dropped_samples"] += self.co.units(item)
+            else:
+                self.bytes += cost
+                tail = self._tail.get(item.watch_id)
+                if (tail is not None and len(tail.items) < self.co.max_merge
+                        and self.co.can_merge(tail.items[0], tail.units, item)):
+                    tail.items.append(item)
+                    tail.units += self.co.units(item)
+                    self.stats["merged"] += 1
+                else:
+                    entry = self._tail[item.watch_id] = _Imu(item, self.co.units(item))
+                    self._entries.append(entry)
+        else:
+            # later data of this watch must not merge into an entry queued before this event
+            self._tail.pop(getattr(item, "watch_id", None), None)
+            self._entries.append(item)
 
     def flush(self) -> None:
         """On the loop: hand over everything queued, merged."""

@@ -58,7 +58,7 @@ async def watches_stage(station) -> None:
                 f"dropped so far ({link_drops} at the link's inbox, {handoff_drops} ({samples} samples) "
                 "before the event loop)", "imu", severity="critical"))
 
-    link.add_listener(handoff.put)
+    link.add_many_listener(handoff.put_many)
     link.start()
     try:
         while not station.stopping:

@@ -152,8 +152,10 @@ def _one_run(n: int, rate_hz: float, batch_hz: float, duration_s: float, merge: 
             lat.append(time.time() - (item.t_watch_s + (k - 1) / item.rate_hz))
 
     station = None if link_only else _StationSide(on_batch)
-    link.add_listener((lambda item: hasattr(item, "acc_m_s2") and on_batch(item)) if station is None
-                      else station.handoff.put)
+    if station is None:
+        link.add_listener(lambda item: hasattr(item, "acc_m_s2") and on_batch(item))
+    else:
+        link.add_many_listener(station.handoff.put_many)  # as the watches stage does
     link.start()
     proc = subprocess.Popen([sys.executable, "-m", "gcs.lab.benchmarks.zenoh_ingest", "--role-publisher", endpoint,
                              str(n), str(rate_hz), str(batch_hz), str(duration_s)],
