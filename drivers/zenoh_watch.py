@@ -10,21 +10,27 @@ The link subscribes to a watch's IMU key when the watch's liveliness token appea
 subscriber per watch: far cheaper in Zenoh than a wildcard once there are many watches);
 `subscribe="wildcard"` hears token-less watches too.
 
-IMU payloads are decoded in windows, not one by one. With `receive="callback"` (the default, and
-always for the wildcard subscriber) Zenoh's callback files each payload in an inbox bounded by
-`inbox_bytes` (what does not fit is counted as `dropped_overload`, never silently lost), and the
-callback that finds the window (`window_s`) due decodes the whole inbox; the link's decoder thread
-drains what a quiet link leaves. With `receive="channel"` each watch's subscriber queues inside
-Zenoh (a FIFO channel: no Python call per message; a full channel blocks Zenoh's receiving thread,
-i.e. back-pressure on the whole session) and the decoder thread pulls them every `window_s`.
-Each window is decoded with numpy over all its payloads at once (watch_protocol.decode_imu_many). With `merge=True` (the station's choice)
-one watch's consecutive batches of a window are delivered as one ImuBatch (the bus's merge rule:
-the first's seq and start time, every sample in order), so what follows handles one object per
-watch and window instead of one per message; `counts["delivered"]` still counts wire batches.
+IMU payloads are decoded in windows (`window_s`, 0.1 s), not one by one. With `receive="channel"`
+(the default) each watch's subscriber queues inside Zenoh (a FIFO channel: no Python call per
+message; a full channel blocks Zenoh's receiving thread, i.e. back-pressure on the whole session,
+nothing lost) and the link's decoder thread pulls every channel each window, a bounded number of
+batches per watch and per window (a backlog drains as a run of windows, each delivered at once).
+With `receive="callback"` (always for the wildcard subscriber) Zenoh's callback files each payload
+in an inbox bounded by `inbox_bytes` (what does not fit is counted as `dropped_overload`, never
+silently lost), and the callback that finds the window due decodes the whole inbox. zenoh-python
+runs each subscriber's Python callback on a thread of its own, so with one subscriber per watch
+the callback path costs a thread per watch and a GIL hand-off per message (measured in
+docs/zenoh.md, "Ingest cost").
+Each window is decoded with numpy over all its payloads at once (watch_protocol.decode_imu_many).
+With `merge=True` (the station's choice) one watch's consecutive batches of a window are
+delivered as one ImuBatch (the bus's merge rule: the first's seq and start time, every sample in
+order), sliced from the window's array without an object per wire batch, so what follows handles
+one object per watch and window instead of one per message; `counts["delivered"]` still counts
+wire batches.
 
 Events go to listeners, called on the link's threads (its decoder, Zenoh's for liveliness and
 profiles) with the link's lock held: a listener must be quick and never block (put on a queue,
-`loop.call_soon_threadsafe`).
+`loop.call_soon_threadsafe`). `add_many_listener` hands over a window's events in one call.
 """
 from __future__ import annotations
 
