@@ -418,3 +418,50 @@ def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_dis
         assert all((b.mag_ut is not None) == (b.seq >= 112) for b in mine) if wid == "m11" else True
     assert s.link.counts["duplicate"] >= 1 and s.link.counts["lost"] == 1
     assert [e for w in windows for e in w] == s.seen and any(len(w) > 12 for w in windows)
+
+
+def test_a_backlog_drains_in_bounded_windows_in_order_with_nothing_lost():
+    # a decoder that wakes only every 30 s: 40 batches wait in the watch's channel; each drain takes a
+    # bounded share of them (and says more waits), and every one comes out once, in order
+    from drivers.zenoh_watch import PULL_PER_WATCH
+
+    s = Station(merge=True, window_s=30.0).start()
+    sess = open_session(make_config(connect=[s.endpoint]))
+    try:
+        w = SimWatch(sess, "w15").start()
+        assert wait_until(lambda: "w15" in s.link.statuses)
+        src = wrist_model("walk", seed=7)
+
+        sent = {}
+
+        def batch(seq):
+            acc, gyro, mag = sent[seq] = src(seq * 0.1, 5, 50.0)
+            return wp.encode_imu(ImuBatch("w15", seq, seq * 0.1, 50.0, acc, gyro, mag))
+        assert wait_until(lambda: w.send_raw(batch(99)) or s.link.drain() or s.link.counts["delivered"], period_s=0.2)
+        s.link.drain()
+        s.collect()
+        s.seen.clear()
+        for seq in range(100, 140):
+            w.send_raw(batch(seq))
+        received = s.link.counts["received"]
+        assert wait_until(lambda: s.link.stats["subscribed"] == 1)
+        time.sleep(1.0)  # let them queue in Zenoh's channel
+        more, per_drain = [], []
+
+        def drained_all():
+            before = s.link.counts["delivered"]
+            more.append(s.link.drain())
+            per_drain.append(s.link.counts["delivered"] - before)
+            return s.link.counts["received"] - received >= 40 and not more[-1]
+        assert wait_until(drained_all, period_s=0.05)
+        w.close()
+    finally:
+        sess.close()
+        s.close()
+    assert any(more) and max(per_drain) <= PULL_PER_WATCH  # a backlog, taken a bounded share at a time
+    got = [b for b in s.batches("w15") if b.seq >= 100]
+    assert s.link.counts["received"] - received >= 40 > PULL_PER_WATCH
+    seqs = [q for b in got for q in range(b.seq, b.seq + b.n // 5)]
+    assert seqs == list(range(100, 140))
+    expect = np.concatenate([sent[q][0] for q in range(100, 140)])
+    np.testing.assert_allclose(np.concatenate([b.acc_m_s2 for b in got]), expect, rtol=1e-6)
