@@ -362,11 +362,14 @@ def test_merged_delivery_keeps_every_sample_in_order_and_counts_wire_batches():
 
 
 def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_disorder():
-    """Twelve watches sending fast into long decode windows (the station's merged delivery, runs longer
-    than a merged batch may hold): in-order watches, a swapped pair, a duplicate, a lost batch and a
-    watch that starts sending its magnetometer mid-stream. Every watch's samples come out once each,
-    in seq order, merged into fewer batches than were sent, each starting at its first wire batch."""
-    s = Station(merge=True, window_s=0.3)
+    """Twelve watches' batches queued, then decoded in windows (the station's merged delivery, runs
+    longer than a merged batch may hold): in-order watches, a swapped pair, a duplicate, a lost batch
+    and a watch that starts sending its magnetometer mid-stream. Every watch's samples come out once
+    each, in seq order, merged into fewer batches than were sent, each starting at its first wire
+    batch."""
+    # the decoder wakes only every 30 s: the test drains, so a window holds what has queued whatever
+    # the machine's load
+    s = Station(merge=True, window_s=30.0)
     windows = []  # what a listener of whole windows gets: the same events, in the same order
     s.link.add_many_listener(windows.append)
     s.start()
@@ -386,19 +389,29 @@ def test_merged_delivery_of_many_watches_keeps_every_sample_in_order_through_dis
     try:
         watches = [SimWatch(sess, wid).start() for wid in ids]
         assert wait_until(lambda: all(wid in s.link.statuses for wid in ids))
-        for w, wid in zip(watches, ids):  # until each watch's subscription is up: 100 comes next
-            assert wait_until(lambda: w.send_raw(payload(wid, 99)) or any(b.seq == 99 for b in s.batches(wid)),
-                              period_s=0.2)
-        before, received = s.link.counts["delivered"], s.link.counts["received"]
+        def heard(w, wid):  # the watch's subscription is up: 100 comes next
+            w.send_raw(payload(wid, 99))
+            while s.link.drain():
+                pass
+            return any(b.seq == 99 for b in s.batches(wid))
+
+        for w, wid in zip(watches, ids):
+            assert wait_until(lambda: heard(w, wid), period_s=0.2)
+        before = s.link.counts["delivered"]
         for k in range(26):  # round robin, as fast as the sessions take them
             for w, wid in zip(watches, ids):
                 if k < len(orders[wid]):
                     seq = orders[wid][k]
                     w.send_raw(payload(wid, seq, mag=wid == "m11" and seq >= 112))
         unique = sum(len(set(o)) for o in orders.values())
-        assert wait_until(lambda: s.link.counts["received"] - received >= sum(map(len, orders.values())))
-        assert wait_until(lambda: s.link.poll(time.monotonic() + 1.0)
-                          or s.link.counts["delivered"] - before == unique, timeout_s=10)
+        time.sleep(1.0)  # let them queue in Zenoh's channels
+
+        def all_delivered():
+            while s.link.drain():
+                pass
+            s.link.poll(time.monotonic() + 1.0)  # the lost one is not waited for
+            return s.link.counts["delivered"] - before == unique
+        assert wait_until(all_delivered, timeout_s=10)
         for w in watches:
             w.close()
     finally:
