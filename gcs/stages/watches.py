@@ -1,8 +1,8 @@
 """Station stage: the smartwatches over Zenoh -> bus "imu", "watch_status", "profile"; bus "tags" -> Zenoh.
 
 Wraps drivers.zenoh_watch.WatchLink on the station's shared Zenoh session (merging each watch's
-batches of a decode window). Events arrive on the link's threads and reach the event loop through
-gcs/stages/_handoff.py (one wake-up per burst, IMU merged per watch, bounded by bytes), stamped on
+batches of a decode window). Events arrive on the link's threads (IMU a decode window at a time)
+and reach the event loop through gcs/stages/_handoff.py (one wake-up per burst, IMU merged per watch, bounded by bytes), stamped on
 the station clock; the bus then merges a lagging consumer's batches per watch. What is dropped at
 any of the three bounds (the link's inbox, the hand-off, the bus) is counted and raises a critical
 `data_dropped` alert (`station.state.stats["watches"]["dropped_overload"]`,
