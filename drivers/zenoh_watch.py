@@ -318,7 +318,8 @@ class WatchLink:
         (back-pressure to the watches, nothing lost). Arrival is stamped at the pull (to within
         `window_s`: the matcher's arrival-based clock estimate is coarse anyway)."""
         now = self.clock()
-        subs = [(wid, sub) for wid, sub in self._imu_subs.items() if sub is not None]
+        # list() copies at once: Zenoh's liveliness callbacks add subscribers while this runs
+        subs = [(wid, sub) for wid, sub in list(self._imu_subs.items()) if sub is not None]
         if not subs:
             return 0, False
         first = self._pull_from % len(subs)
