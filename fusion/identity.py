@@ -27,6 +27,7 @@ from fusion.types import POSTURE_LABELS, POSTURES, Tag
 METHODS: dict[str, str] = {
     "aerotag": "fusion.methods.aerotag:AeroTagMatcher",
     "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
+    "bystander": "fusion.methods.bystander:BystanderMatcher",
     "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
     "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",

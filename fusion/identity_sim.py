@@ -248,6 +248,7 @@ class Score:
     n_obs: int
     curve_t: np.ndarray  # cumulative MOTA at each second (Fig. 10)
     curve_mota: np.ndarray
+    watchless_given: float = float("nan")  # share of the watchless people's observations given a watch
 
 
 def score(run: SimRun, tags: list[tuple[float, str, str | None, float]]) -> Score:
@@ -256,10 +257,14 @@ def score(run: SimRun, tags: list[tuple[float, str, str | None, float]]) -> Scor
     first_seen: dict[int, float] = {}
     first_ok: dict[int, float] = {}
     times, oks = [], []
+    n_watchless = given = 0
     for t, track, watch, _ in tags:
         person = run.truth_person[(t, track)]
         want = run.person_watch[person]
         ok = watch == want
+        if want is None:
+            n_watchless += 1
+            given += watch is not None
         correct += ok
         if want is not None:
             tp += ok
@@ -289,7 +294,8 @@ def score(run: SimRun, tags: list[tuple[float, str, str | None, float]]) -> Scor
                  person_recall_min=float(np.min(recalls)) if recalls else float("nan"),
                  first_correct_median_s=float(np.median(delays)) if delays else float("nan"),
                  first_correct_max_s=float(np.max(delays)) if delays else float("nan"),
-                 n_obs=n, curve_t=grid, curve_mota=curve)
+                 n_obs=n, curve_t=grid, curve_mota=curve,
+                 watchless_given=given / n_watchless if n_watchless else float("nan"))
 
 
 def event_dict(o: VideoObs | WatchObs) -> dict:

@@ -79,8 +79,9 @@ def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _assignment(cost: np.ndarray, unknown_cost: float) -> tuple[np.ndarray, np.ndarray]:
-    """Min-cost assignment of rows to columns of `cost` (n, W) or to their own *unknown* option.
+def _assignment(cost: np.ndarray, unknown_cost: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Min-cost assignment of rows to columns of `cost` (n, W) or to their own *unknown* option
+    (its cost a scalar, or one per row).
 
     Returns (rows, cols) as scipy's linear_sum_assignment on the (n, W + n) problem would, column
     W + i meaning row i's unknown. When every row's best option is strictly best and no two rows
@@ -621,6 +622,11 @@ class AeroTagMatcher(StepMatcher):
             return self.tag_nats
         return math.log(max(n_watches, 1) * p / (1.0 - p))
 
+    def _options(self, rows: np.ndarray, cols: np.ndarray, ev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The step's options: evidence (n, W) of each track for each watch heard, and (n,) what
+        *unknown* is worth for each track (a method may test each against its own null)."""
+        return ev, np.full(len(rows), self._unknown_nats(len(cols)))
+
     def _assign(self, t_s, step, rows, extra) -> None:
         present = [self._w[w] for w in self.present_watches(t_s)]
         n = len(step)
@@ -636,10 +642,10 @@ class AeroTagMatcher(StepMatcher):
             held = self.assigned.get(o.track_id)
             if held is not None and held.watch_id is not None and self._w[held.watch_id] in col_of:
                 bonus[i, col_of[self._w[held.watch_id]]] = self.hyst_nats
-        tag_nats = self._unknown_nats(len(cols))
+        ev, tag_nats = self._options(rows, cols, ev)
         r_idx, c_idx = _assignment(-(ev + bonus), -tag_nats)
         # confidence: share of the chosen option among the track's options (unknown included)
-        logits = np.concatenate([ev, np.full((n, 1), tag_nats)], axis=1) / self.scale
+        logits = np.concatenate([ev, tag_nats[:, None]], axis=1) / self.scale
         logits -= logits.max(axis=1, keepdims=True)
         share = np.exp(logits)
         share /= share.sum(axis=1, keepdims=True)

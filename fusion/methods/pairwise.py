@@ -86,6 +86,12 @@ class PairwiseMatcher(AeroTagMatcher):
     # ------------------------------------------------------------ evidence
     def _posture_lr(self, pvn: np.ndarray, pw: np.ndarray) -> np.ndarray:
         """(a, W, L) posture likelihood ratios; pvn (a, P) video posteriors over the prior pi."""
+        ev, ew = self._posture_factors(pvn, pw)
+        return _matmul(ev, ew.T).reshape(len(pvn), *pw.shape[:2])
+
+    def _posture_factors(self, pvn: np.ndarray, pw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(a, P) and (W L, P) factors whose product is the posture likelihood ratio of every pair
+        and lag; each video row sums to 1 (a side that saw nothing: the prior row, or a row of ones)."""
         pi = self._prior_sum / self._prior_sum.sum()
         nw, nl = pw.shape[:2]
         # both sides normalised first, so the ratio is one matrix product: sum_x [pi e_v / (pi . e_v)](x)
@@ -99,7 +105,7 @@ class PairwiseMatcher(AeroTagMatcher):
         ew = (np.nan_to_num(pwf) / pi) @ self.Cw.T  # (W L, P)
         ew /= np.maximum(ew @ pi, 1e-300)[:, None]
         ew[np.isnan(pwf[:, 0])] = 1.0
-        return _matmul(ev, ew.T).reshape(len(pvn), nw, nl)
+        return ev, ew
 
     def _motion_log_lr(self, t_s: float, step, lag_cells: np.ndarray) -> np.ndarray:
         """(a, W) stop/start log-likelihood ratios, each pair at its lag cell (0 where a side cannot tell)."""

@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", default="pairwise,calibrated,aerotag,paper-posture",
+    p.add_argument("--methods", default="bystander,pairwise,calibrated,aerotag,paper-posture,paper-trajectory",
                    help="comma-separated method names (aerotag: the default before the calibrated one)")
     p.add_argument("--seeds", default="100,101,102", help="simulator seeds (default: held-out)")
     p.add_argument("--persons", default="4,7,10", help="Table VII crowd sizes")
@@ -26,10 +26,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="fusion-eval", help="folder for fusion_family.json")
 
 
-def _mota(method: str, runs) -> float:
+def _scores(method: str, runs) -> tuple[float, float]:
+    """Mean MOTA % over the runs, and the % of the watchless people's observations given a watch."""
     from fusion.identity_sim import run_matcher, score
 
-    return 100 * statistics.mean(score(r, run_matcher(method, r.events)).mota for r in runs)
+    sc = [score(r, run_matcher(method, r.events)) for r in runs]
+    given = [s.watchless_given for s in sc if not math.isnan(s.watchless_given)]
+    return 100 * statistics.mean(s.mota for s in sc), 100 * statistics.mean(given) if given else math.nan
+
+
+def _mota(method: str, runs) -> float:
+    return _scores(method, runs)[0]
+
+
+def bystanders(fields: dict):
+    """Six persons, a third of them without a watch, two watches worn out of view, clocks off by up to
+    1.5 s, postures only: who stays *unknown* (tests/test_fusion_calibrated.py runs its seed 123)."""
+    from fusion.identity_sim import SimSetting
+
+    return SimSetting(name="bystanders 6p 20% postures only", n_persons=6, noise=0.2, no_watch_frac=1 / 3,
+                      absent_watches=2, clock_offset_s=1.5, drift_ppm=200.0).with_(**fields)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         print("gcs eval fusion-family: --seeds and --persons are comma-separated integers")
         return 2
-    results: dict = {"seeds": seeds, "paper": {}, "hard": {}}
+    results: dict = {"seeds": seeds, "paper": {}, "hard": {}, "watchless_given": {}}
     worst: dict = {}
     pm = [m for m in methods if m != "paper-trajectory"]
     for st in stats:
@@ -77,19 +93,20 @@ def run(args: argparse.Namespace) -> int:
                     cells.append(" ".join(f"{v:6.2f}%" for v in vals))
                 print(f"{n:7d} | " + " | ".join(cells), flush=True)
         if args.only in (None, "hard"):
-            print(f"\n[{role}] {st}: harder settings, MOTA % (seeds {seeds})")
-            for s in hard_settings():
-                if s.n_persons not in (10, 30) or (s.noise != 0.2):
-                    continue
-                s = s.with_(**fields)
+            print(f"\n[{role}] {st}: harder settings, MOTA % (watchless people given a watch, % of their "
+                  f"observations; seeds {seeds})")
+            settings = [s.with_(**fields) for s in hard_settings() if s.n_persons in (10, 30) and s.noise == 0.2]
+            settings.append(bystanders(fields))
+            for s in settings:
                 runs = [simulate(s, seed) for seed in seeds]
                 row = []
                 for m in methods:
                     if m == "paper-trajectory" and not s.motion:
                         continue
-                    v = _mota(m, runs)
-                    row.append(f"{m} {v:6.2f}%")
+                    v, given = _scores(m, runs)
+                    row.append(f"{m} {v:6.2f}% ({given:4.1f})")
                     results["hard"].setdefault(st, {}).setdefault(m, {})[s.name] = v
+                    results["watchless_given"].setdefault(st, {}).setdefault(m, {})[s.name] = given
                     key = (role, "hard", m)
                     worst[key] = min(worst.get(key, (math.inf, "")), (v, f"{st}, {s.name}"))
                 print(f"  {s.name:28s} " + "  ".join(row), flush=True)

@@ -24,7 +24,7 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="pets09", help="scenario name under missions/scenarios/")
     p.add_argument("--tracks", default=None, help="MOTChallenge tracks of vtest.avi (default: run gcs track once, cached)")
-    p.add_argument("--methods", default="aerotag,pairwise,paper-posture,paper-trajectory")
+    p.add_argument("--methods", default="bystander,aerotag,pairwise,paper-posture,paper-trajectory")
     p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds")
 
 
@@ -169,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
     tracks = _load_mot(tracks_path)
     print(f"PETS09-S2L1: {len(np.unique(gt[:, 1]))} people in the ground truth, "
           f"{len(np.unique(tracks[:, 1]))} track ids from {tracks_path.name}")
+    print("MOTA % (in brackets: % of the watchless people's observations given a watch)")
     print(f"{'seed':>4s} {'watches':>7s} " + " ".join(f"{m:>17s}" for m in methods))
     for seed in [int(s) for s in args.seeds.split(",")]:
         events, truth, person_watch = build_stream(sc, gt, tracks, seed)
@@ -177,6 +178,9 @@ def run(args: argparse.Namespace) -> int:
             tags = run_matcher(m, events)
             ok = sum(w == (person_watch.get(truth[(t, tr)]) if truth[(t, tr)] is not None else None)
                      for t, tr, w, _ in tags)
-            cells.append(f"{100 * ok / max(len(tags), 1):16.2f}%")
+            # people in view who wear no watch: the share of their observations given one anyway
+            bare = [w for t, tr, w, _ in tags if truth[(t, tr)] is not None and person_watch.get(truth[(t, tr)]) is None]
+            given = 100 * sum(w is not None for w in bare) / len(bare) if bare else math.nan
+            cells.append(f"{100 * ok / max(len(tags), 1):8.2f}% ({given:4.1f})")
         print(f"{seed:4d} {sum(w is not None for w in person_watch.values()):7d} " + " ".join(cells), flush=True)
     return 0
