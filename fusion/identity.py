@@ -26,8 +26,8 @@ from fusion.types import POSTURE_LABELS, POSTURES, Tag
 # name -> "module:Class"; imported on demand so one method's dependencies never load another's.
 METHODS: dict[str, str] = {
     "aerotag": "fusion.methods.aerotag:AeroTagMatcher",
-    "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
     "bystander": "fusion.methods.bystander:BystanderMatcher",
+    "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
     "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
     "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",

@@ -41,9 +41,8 @@ _BARRED = -1e6  # evidence of a pair the column test bars: never chosen over unk
 class BystanderMatcher(PairwiseMatcher):
     name = "bystander"
 
-    def __init__(self, *, repeat_weight: float = 0.25, null_alpha: float = 0.05, null_floor_nats: float = 1.0,
-                 null_min: int = 3, column_null: bool = True, runner_up_nats: float | None = None,
-                 **kw) -> None:
+    def __init__(self, *, repeat_weight: float = 0.25, null_alpha: float = 0.5, null_floor_nats: float = 1.0,
+                 null_min: int = 3, column_null: bool = True, **kw) -> None:
         if not 0 < repeat_weight <= 1:
             raise ValueError("repeat_weight must be in (0, 1]")
         if not 0 < null_alpha < 1:
@@ -56,7 +55,6 @@ class BystanderMatcher(PairwiseMatcher):
         self.null_floor = float(null_floor_nats)
         self.null_min = int(null_min)
         self.column_null = bool(column_null)
-        self.runner_up_nats = None if runner_up_nats is None else float(runner_up_nats)
         self._prev_pv = np.full((0, _NP), np.nan)  # each track row's posture vector at its last settled step
         self._z: dict[int, float] = {}
         self._t_settle = 0.0
@@ -99,18 +97,17 @@ class BystanderMatcher(PairwiseMatcher):
 
     def _null(self, ev: np.ndarray, axis: int) -> np.ndarray:
         """Along `axis`, the score the best of the unrelated entries stays below (1 - alpha)."""
-        m = np.median(ev, axis=axis, keepdims=True)
+        n = ev.shape[axis]
+        m = np.take(np.partition(ev, (n - 1) // 2, axis=axis), [(n - 1) // 2], axis=axis)
         s = _MAD * np.median(np.abs(ev - m), axis=axis, keepdims=True)
         np.maximum(s, self.null_floor, out=s)
-        return m + s * self._zmax(ev.shape[axis])
+        return m + s * self._zmax(n)
 
     def _options(self, rows, cols, ev):
         ev, unknown = super()._options(rows, cols, ev)
         n, nw = ev.shape
         if nw >= self.null_min:
             unknown = np.maximum(unknown, self._null(ev, 1)[:, 0])
-        if self.runner_up_nats is not None and nw >= 2:
-            unknown = np.maximum(unknown, np.partition(ev, nw - 2, axis=1)[:, nw - 2] + self.runner_up_nats)
         if self.column_null and n >= self.null_min:
             ev = np.where(ev > self._null(ev, 0), ev, _BARRED)
         return ev, unknown
