@@ -1,6 +1,8 @@
 """The `bystander` matcher: a held posture counts once, and a tag must beat the best chance match."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from test_fusion_pairwise import _feed, _people
@@ -91,3 +93,16 @@ def test_the_true_pairs_win_with_long_postures():
     late = tags[150:]
     right = sum(tg[f"v{i}"].watch_id == f"w{i}" for tg in late for i in range(6))
     assert right / (6 * len(late)) >= 0.9
+
+
+def test_the_score_counts_the_watchless_people_given_a_watch():
+    from fusion.identity_sim import SimSetting, score, simulate
+
+    run = simulate(SimSetting(n_persons=4, no_watch_frac=0.5, duration_s=30.0), 1)
+    video = [e for e in run.events if isinstance(e, VideoObs)]
+    some_watch = next(w for w in run.person_watch.values() if w is not None)
+    assert score(run, [(o.t_s, o.track_id, None, 0.0) for o in video]).watchless_given == 0.0
+    assert score(run, [(o.t_s, o.track_id, some_watch, 1.0) for o in video]).watchless_given == 1.0
+    everyone_wears = simulate(SimSetting(n_persons=3, duration_s=10.0), 1)
+    tags = [(o.t_s, o.track_id, None, 0.0) for o in everyone_wears.events if isinstance(o, VideoObs)]
+    assert math.isnan(score(everyone_wears, tags).watchless_given)
