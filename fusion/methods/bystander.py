@@ -21,7 +21,8 @@ The null. Every track is tested against "a bystander moving the same way": the e
 the W watches heard are, all but at most one, draws from the unrelated-watch distribution. Its robust
 centre m (median) and spread s (1.4826 * MAD, at least `null_floor_nats`) over the track's row give
 the score the best of W unrelated watches stays below with probability 1 - `null_alpha`:
-m + s * z_W, z_W = Phi^-1((1 - alpha)^(1 / W)) (z_4 = 2.2, z_30 = 2.9, z_100 = 3.3 at alpha 0.05).
+m + s * z_W, z_W = Phi^-1((1 - alpha)^(1 / W)): z_4, z_30, z_100 = 1.0, 2.0, 2.5 at the default alpha 0.5
+(the median of the best of W), 2.2, 2.9, 3.3 at alpha 0.05.
 *Unknown* is worth the larger of that and pairwise's bystander prior. The same test runs down each
 watch's column over the step's tracks: a pair whose evidence does not stand out among the tracks a
 watch could be on is not offered, so a watch whose wearer is out of view claims nobody.
