@@ -319,6 +319,15 @@ class Subscription:
     def get_nowait(self) -> Any:
         return self._sub.queue.get_nowait()
 
+    def empty(self) -> bool:
+        return self._sub.queue.empty()
+
+    async def wait(self) -> None:
+        """Until an item is queued; it stays queued (a stage waiting on several topics at once)."""
+        q = self._sub.queue
+        while q.empty():
+            await q._ready.wait()
+
     def drain(self) -> list[Any]:
         q = self._sub.queue
         now = time.monotonic()

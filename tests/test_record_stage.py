@@ -85,3 +85,18 @@ def test_a_malformed_item_is_skipped_and_the_others_are_recorded(tmp_path):
         assert m.con.execute("SELECT count(*) FROM imu").fetchone()[0] == 1
         assert m.con.execute("SELECT count(*) FROM tracks").fetchone()[0] == 0
         assert m.meta("status") == "closed"
+
+
+def test_every_video_frame_is_recorded_once_with_the_tracks_of_the_frames_perception_worked_on(tmp_path):
+    def publish(bus):
+        frames = [Frame(k, k / 15, k / 15, np.full((48, 64, 3), 10 * k, np.uint8)) for k in range(1, 11)]
+        for f in frames:  # a burst: the video stage published faster than the record stage ran
+            bus.publish("frame", f)
+        for f in frames[::3]:  # perception kept up with every third frame only
+            bus.publish("tracks", (f, [TrackSnapshot("v1", (1.0, 2.0, 11.0, float(f.seq)), 0.9, 3, 3, 0)]))
+
+    rec = _record(tmp_path, publish)
+    with Mission.open(rec.path) as m:
+        assert [r[0] for r in m.con.execute("SELECT seq FROM frames ORDER BY seq")] == list(range(1, 11))
+        rows = m.con.execute("SELECT frame_seq, y2 FROM tracks ORDER BY frame_seq").fetchall()
+        assert rows == [(1, 1.0), (4, 4.0), (7, 7.0), (10, 10.0)]  # each on its own frame

@@ -154,6 +154,7 @@ async def synthetic_feed(station, *, fps: float = 15.0, captured=None) -> None:
         for p in s.stats["postures"].values():
             station.bus.publish("posture", p)
         station.bus.publish("frame", s.frame)
+        station.bus.publish("tracks", (s.frame, s.tracks))  # as perception does: the frame with its tracks
         next_t = max(next_t + period, loop.time())
         await asyncio.sleep(max(0.0, next_t - loop.time()))
 

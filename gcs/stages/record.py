@@ -16,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from fusion.types import Alert
 
 if TYPE_CHECKING:
@@ -24,20 +26,24 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("gcs.stages.record")
 
-# topic -> how the record stage subscribes to it on the bus
+# topic -> how the record stage subscribes to it on the bus. Every video frame comes in once, on
+# "frame" (fifo: perception's frames are among them, so its tracks and detections are recorded by the
+# frame's number); a fifo of frames stays short because recording one only queues it for the writer.
 TOPICS: dict[str, str] = {
-    "vehicle": "fifo", "frame": "latest", "tracks": "fifo", "detections": "fifo", "imu": "fifo",
+    "vehicle": "fifo", "frame": "fifo", "tracks": "fifo", "detections": "fifo", "imu": "fifo",
     "watch_status": "fifo", "profile": "fifo", "posture": "fifo", "tags": "fifo", "truth": "fifo",
     "alert": "fifo", "alert_ack": "fifo", "intent": "fifo", "control": "fifo",
 }
+
+FRAMES_QUEUED = 32  # the bus's bound on frames waiting for this stage (images: memory), beyond it dropped and reported
 
 # topic -> how one of its items goes to the recorder (alerts go through _AlertLog, which dedupes them)
 Writer = Callable[["Recorder", float, Any], None]
 WRITERS: dict[str, Writer] = {
     "vehicle": lambda rec, t, v: rec.put_vehicle(t, v),
     "frame": lambda rec, t, f: rec.put_frame(t, f),
-    "tracks": lambda rec, t, ft: rec.put_tracks(t, ft[0], ft[1]),
-    "detections": lambda rec, t, fd: rec.put_detections(t, getattr(fd[0], "seq", fd[0]), fd[1]),
+    "tracks": lambda rec, t, ft: rec.put_tracks(t, _seq(ft[0]), ft[1]),
+    "detections": lambda rec, t, fd: rec.put_detections(t, _seq(fd[0]), fd[1]),
     "imu": lambda rec, t, b: rec.put_imu(t, b),
     "watch_status": lambda rec, t, s: rec.put_watch_status(t, s),
     "profile": lambda rec, t, p: rec.put_profile(t, p),
@@ -48,6 +54,14 @@ WRITERS: dict[str, Writer] = {
     "intent": lambda rec, t, i: rec.put_action(t, i),
     "control": lambda rec, t, line: rec.put_event(t, "control", line),  # who holds control, refusals
 }
+
+
+def _seq(frame) -> int:
+    """The number of the frame a (frame, ...) message is about (the frame itself came on "frame")."""
+    seq = getattr(frame, "seq", frame)
+    if isinstance(seq, bool) or not isinstance(seq, (int, np.integer)):
+        raise TypeError(f"not a frame or a frame number: {type(frame).__name__}")
+    return int(seq)
 
 
 def model_versions() -> dict[str, tuple[str, str]]:
@@ -126,7 +140,7 @@ async def stage(station: "Station") -> None:
         return
     station.ctx.loop = station.ctx.loop or asyncio.get_running_loop()
     clock = station.clock.now
-    subs = {topic: station.bus.subscribe(topic, policy=policy, maxsize=100_000)
+    subs = {topic: station.bus.subscribe(topic, policy=policy, maxsize=FRAMES_QUEUED if topic == "frame" else 100_000)
             for topic, policy in TOPICS.items()}
     rec.put_event(clock(), "recording_started", rec.path.name)
     for r in getattr(rec, "recovered", []):

@@ -1,9 +1,15 @@
 """The web stage: serves the pilot's and the supervisor's pages and keeps them current.
 
-Whenever a frame arrives on the bus "frame" (and at least `web.rate_hz` times a second) it turns
+Whenever a frame or a tracked frame arrives (and at least `web.rate_hz` times a second) it turns
 `station.state` (plus the latest posture per track from the bus "posture") into one `ui.web.ViewState`
-and hands it to both views off the event loop (overlay drawing and JPEG encoding take milliseconds). Clicks come back from viser's threads as Intents and are published on
-the bus "intent" from the loop thread.
+and hands it to both views off the event loop (overlay drawing and JPEG encoding take milliseconds).
+Clicks come back from viser's threads as Intents and are published on the bus "intent" from the loop
+thread.
+
+The picture and its boxes come from one bus message: "tracks" carries each frame perception worked on
+together with that frame's tracks, so a box is always drawn on the picture it was found in
+(`ShownFrame`). The bare video ("frame") is shown, without boxes, only while no tracked frame comes:
+no perception runs, or it is still loading its models, or it has stopped.
 
 What it draws when present (the vehicle stage fills them):
   station.ctx.mission_plan   a drivers.vehicle.MissionPlan: its path, and its geofence's exclusion
@@ -15,13 +21,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import dataclasses
 import math
 import sys
 import time
 from collections import deque
 
 from fusion.geodesy import geo_to_enu
-from fusion.types import PostureEstimate, StationState
+from fusion.types import Frame, PostureEstimate, StationState, TrackSnapshot
 from gcs.stages.pilot_commands import board as vehicle_board
 from ui.map import MapLayer
 from ui.model import camera_from_vehicle, drone_pose_en, people_rows, plan_geometry, watches_online
@@ -33,8 +40,42 @@ from ui.web import FrameEncoder, ViewState, WebView
 log = logging.getLogger("gcs.stages.web")
 
 
+class ShownFrame:
+    """Which picture the video panel shows, and whose boxes are drawn on it.
+
+    The newest tracked frame (bus "tracks": a frame with its own tracks) is shown while tracked frames
+    keep coming, however late perception is; when none has come for `stale_s` on the station clock, the
+    newest bare frame (bus "frame") is shown with no boxes, so the pilot never looks at a frozen picture
+    nor at boxes drawn on a picture they were not found in.
+    """
+
+    def __init__(self, *, stale_s: float = 2.0) -> None:
+        self.stale_s = stale_s
+        self._bare: Frame | None = None
+        self._tracked: tuple[Frame, list[TrackSnapshot]] | None = None
+        self._tracked_at_s = -math.inf
+
+    def bare(self, frame: Frame) -> None:
+        self._bare = frame
+
+    def tracked(self, pair: tuple[Frame, list[TrackSnapshot]], *, now_s: float) -> None:
+        frame, tracks = pair
+        if not isinstance(frame, Frame):
+            raise TypeError(f"a tracked frame is a (Frame, [TrackSnapshot]) pair, got {type(frame).__name__}")
+        self._tracked, self._tracked_at_s = (frame, list(tracks)), now_s
+
+    def now(self, now_s: float) -> tuple[Frame | None, list[TrackSnapshot]]:
+        if self._tracked is not None and now_s - self._tracked_at_s <= self.stale_s:
+            return self._tracked
+        return self._bare, []
+
+
 class ViewStateBuilder:
-    """Station state → ViewState, remembering what a single snapshot cannot say (trails, fps, last seen)."""
+    """Station state → ViewState, remembering what a single snapshot cannot say (trails, fps, last seen).
+
+    `build` draws `st.tracks` on `st.frame`: give it a state whose tracks are that frame's (the web
+    stage puts in the pair `ShownFrame` chose; the review, a recorded frame with its recorded tracks).
+    """
 
     def __init__(self, *, hfov_deg: float = 70.0) -> None:
         self.hfov_deg = hfov_deg
@@ -110,8 +151,8 @@ class ViewStateBuilder:
                          scene=scene, origin=origin, hud=hud)
 
 
-def _origin(st: StationState):
-    cam = st.frame.camera if st.frame is not None else None
+def _origin(frame: Frame | None, st: StationState):
+    cam = frame.camera if frame is not None else None
     return cam.origin if cam is not None and cam.origin is not None else st.vehicle.home
 
 
@@ -163,6 +204,18 @@ def start_views(cfg_web: dict, emit, on_audit=None, cfg_map: dict | None = None)
     return pilot, supervisor
 
 
+async def _next_arrival(subs, timeout_s: float) -> None:
+    """Until one of `subs` has an item (left queued for the caller) or `timeout_s` passes."""
+    if any(not s.empty() for s in subs):
+        return
+    waits = [asyncio.ensure_future(s.wait()) for s in subs]
+    try:
+        await asyncio.wait(waits, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
+
+
 def _render_all(views: tuple[WebView, ...], vs: ViewState) -> None:
     for v in views:
         v.render(vs)
@@ -192,7 +245,9 @@ async def web_stage(station) -> None:
     builder = ViewStateBuilder(hfov_deg=float(station.cfg.get("video", {}).get("hfov_deg", 70.0)))
     postures = station.bus.subscribe("posture")
     frames = station.bus.subscribe("frame", policy="latest")
+    tracked = station.bus.subscribe("tracks", policy="latest")
     intents = station.bus.subscribe("intent")
+    shown = ShownFrame()
     plan_seen = None
     plan_path: list = []
     plan_zones: list = []
@@ -203,11 +258,19 @@ async def web_stage(station) -> None:
             t0 = loop.time()
             for p in postures.drain():
                 builder.add_posture(p)
+            for f in frames.drain():
+                shown.bare(f)
+            for pair in tracked.drain():
+                try:
+                    shown.tracked(pair, now_s=station.clock.now())
+                except (TypeError, ValueError):
+                    log.warning("web: not a (frame, tracks) pair on bus \"tracks\": %r", type(pair).__name__)
+            frame, tracks = shown.now(station.clock.now())
             for intent in intents.drain():
                 if intent.name == "mission_upload":
                     station.ctx.mission_plan = _plan_of(intent.args) or station.ctx.mission_plan
             plan = station.ctx.mission_plan
-            origin = _origin(station.state)
+            origin = _origin(frame, station.state)
             if plan is not None and origin is not None and plan is not plan_seen:
                 try:
                     plan_path, plan_zones = plan_geometry(plan, origin)
@@ -216,17 +279,16 @@ async def web_stage(station) -> None:
                     log.exception("cannot draw the mission plan")
                     plan_seen = plan
             now = station.clock.now()
-            vs = builder.build(station.state, now_s=now, wall_offset_s=time.time() - now,
+            vs = builder.build(dataclasses.replace(station.state, frame=frame, tracks=tracks),
+                               now_s=now, wall_offset_s=time.time() - now,
                                mission_enu_m=plan_path or station.ctx.mission_enu_m,
                                no_go_zones_en_m=zones_cfg + plan_zones)
             await asyncio.to_thread(_render_all, views, vs)
-            # next round: as soon as a new frame arrives (video latency), at least every `period`
-            try:
-                await asyncio.wait_for(frames.get(), max(0.0, period - (loop.time() - t0)))
-            except asyncio.TimeoutError:
-                pass
+            # next round: as soon as a frame or a tracked frame arrives (video latency), at least every `period`
+            await _next_arrival((frames, tracked), max(0.0, period - (loop.time() - t0)))
     finally:
         intents.close()
+        tracked.close()
         frames.close()
         postures.close()
         station.ctx.web = None
