@@ -160,7 +160,7 @@ def decode_imu(payload: bytes | bytearray | memoryview, *, arrival_s: float = 0.
     else:
         battery = float("nan")
     samples = np.frombuffer(payload, dtype="<f4", count=k * n, offset=HEADER_SIZE + id_len).reshape(n, k)
-    if not math.isfinite(samples.sum(dtype=np.float64)):  # NaN and inf survive a float64 sum; 4x faster
+    if not math.isfinite(samples.sum(dtype=np.float64)):  # NaN and inf survive a float64 sum, cheaper than isfinite over every sample
         raise ProtocolError("bad_value", "samples are not all finite")
     samples = samples.astype(np.float32)  # native order, writable copy owned by the batch
     return ImuBatch(

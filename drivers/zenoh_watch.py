@@ -132,8 +132,8 @@ class WatchLink:
     def start(self) -> "WatchLink":
         s = self.session
         # Per-watch IMU subscribers by default, declared when a watch's token appears: with a wildcard
-        # subscriber, Zenoh 1.10 spends ~90 us per message once 1000 tokens live next to the data keys
-        # (docs/zenoh.md); with exact ones ~10 us. "wildcard" also hears watches that hold no token.
+        # subscriber, Zenoh 1.10 spends several times more per message once 1000 tokens live next to
+        # the data keys than with exact ones (docs/zenoh.md). "wildcard" also hears watches that hold no token.
         self._handles = [
             *([s.declare_subscriber(wp.IMU_ALL, self._on_imu)] if self.subscribe == "wildcard" else []),
             s.declare_subscriber("aerotag/watch/*/profile", self._on_profile_put),

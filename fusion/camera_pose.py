@@ -19,8 +19,8 @@ q_vehicle * q_mount.
 Height above the ground. A downward rangefinder (DISTANCE_SENSOR) or the autopilot's terrain data
 (TERRAIN_REPORT) say how far the vehicle is above the ground under it; where one of them has a sample
 within `agl_hold_s` of the frame, the ground plane is put that far below the vehicle
-(CameraPose.ground_up_m) instead of at home's height - a take-off from a roof or a hill no longer
-puts everyone metres off. The field is taken to be flat and level with the ground under the vehicle.
+(CameraPose.ground_up_m) instead of at home's height, so that a take-off from a roof or a hill does
+not put everyone metres off. The field is taken to be flat and level with the ground under the vehicle.
 
 A pose is given only when every stream it needs has samples on both sides of `t` no further apart
 than `max_gap_s`, or a sample within `max_hold_s` of `t` at the ends of a stream (past the newest,

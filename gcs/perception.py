@@ -33,10 +33,9 @@ TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "lo
 
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes
-# scoring below 0.6 -- on PETS09-S2L1 about the full flip's accuracy for 1.85 instead of 6 extra
-# network runs per frame -- and tiles no box reached into re-checked every other frame (on PETS
-# 7.50 instead of 7.85 runs per frame, same accuracy; more where views have empty sky or field);
-# docs/perception.md.
+# scoring below 0.6, and tiles no box reached into re-checked every other frame: close to the full
+# flip's accuracy for a fraction of its network runs (docs/perception.md has the figures, chosen on
+# PETS09-S2L1 frames 1-397).
 LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2)
 
 

@@ -9,7 +9,7 @@ The picture: a textured field (grass with mowing stripes, boundary lines, a 5 m 
 marks) warped by the ground homography, sky above the horizon, people as shaded capsules (shirt,
 trousers, skin, hair; each limb lit from the sun's side), and their shadows cast by the same sun.
 People are drawn far to near, which also fills an id buffer: a keypoint is visible when its pixel
-shows its own person. 1280x720 renders at several tens of frames per second on one core.
+shows its own person. What a frame costs: `gcs bench sim-render` (docs/simulation.md).
 """
 from __future__ import annotations
 
@@ -221,7 +221,7 @@ class Renderer:
         # texture's aliasing. From low down the whole field lies in that band (a person 12 m from a
         # camera 0.2 m up stands 1 % below the horizon): both shrink with the eye height then, so
         # people stand on grass, not on sky. Aerial views (eye above ~2 % of the field's far edge)
-        # are drawn as before.
+        # keep the full offset and band.
         far_m = math.hypot(abs(pose.east_m) + fe / 2 + self.margin_m, abs(pose.north_m) + fn / 2 + self.margin_m)
         low = min(1.0, pose.up_m / (0.02 * far_m))
         if (dz > -0.02 * low).any():

@@ -66,8 +66,8 @@ _GEMM_SERIAL = 262144  # OpenBLAS runs a product of M*N*K up to this on the call
 def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a @ b (2-D) in row blocks small enough for OpenBLAS's single-threaded path.
 
-    For these sizes its worker threads cost more than they save, the more so on a loaded machine:
-    (10000 x 11) @ (11 x 11) took 0.26 ms CPU whole and 0.10 ms in blocks on the shared 2 cores.
+    For these sizes its worker threads cost more than they save, the more so on a loaded machine
+    (docs/fusion.md, "aerotag").
     """
     m, n = a.shape[0], b.shape[1]
     block = max(1, _GEMM_SERIAL // max(1, a.shape[1] * n))

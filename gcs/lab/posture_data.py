@@ -367,10 +367,10 @@ def sim_video_windows(people: range, *, seed: int, views_per_person: int, n_fram
     the CLI do, so the model sees the smoothing that upsampling a slow camera brings. A fraction
     `low_views` of the views are low and shallow (LOW_VIEW) whatever the ranges say.
 
-    Keypoint noise is 0.4-2 % of the person's size per joint and frame: MoveNet Lightning on the real
-    PETS09 people jitters by about 1 % of their size (second difference of a standing person's
-    joints, `gcs eval posture --only real` prints it); the earlier 0.5-3 % with white hover jitter
-    made simulated people move 2-3x more from frame to frame than real ones."""
+    Keypoint noise is 0.4-2 % of the person's size per joint and frame, around the jitter of MoveNet
+    Lightning on the real PETS09 people (`gcs eval posture --only real` measures it; docs/posture.md:
+    more noise, or a camera that shakes from frame to frame, makes simulated people move more than
+    real ones)."""
     try:
         from drivers.sim import human  # noqa: F401
     except ImportError as e:

@@ -9,10 +9,10 @@ follows (a ghost's right answer is *unknown*).
 
 Postures (`--postures`): `models` (the default when fusion/models/posture_*.onnx exist) runs what the
 station runs — the simulated perception's skeletons and the watches' simulated IMU batches through
-gcs.stages.posture.PostureEngine (the real ONNX posture models, windows, smoother) and its estimates
-through gcs.stages.fusion.FusionEngine (the live feeder: ground positions, watch motion, arrival
-times); `noisy` gives each side the person's true posture replaced, with probability
---posture-error, by another (the earlier protocol, kept to compare).
+fusion.posture_engine.PostureEngine (the real ONNX posture models, windows, smoother) and its
+estimates through fusion.identity_engine.FusionEngine (the live feeder: ground positions, watch
+motion, arrival times); `noisy` gives each side the person's true posture replaced, with probability
+--posture-error, by another (no posture models: the fusion alone, to compare).
 """
 from __future__ import annotations
 
