@@ -1,6 +1,7 @@
 """Station stage: bus "frame" (latest wins) -> perception -> bus ("tracks", (frame, [TrackSnapshot]))
 and ("detections", (frame, [Detection])), the detector's output the tracker was given (recorded, so
-a review can re-run a tracker on a mission without the detector).
+a review can re-run a tracker on a mission without the detector). "tracks" is the matched pair: a
+frame with that frame's own tracks, what the posture stage reads and the web view draws.
 
 Inference runs in a worker thread (the stack itself spreads over the cores), so the event loop keeps
 serving telemetry and watches; while it works, newer frames replace older ones in the queue of one,
