@@ -6,7 +6,7 @@ import asyncio
 import threading
 
 from drivers.mavsdk_vehicle import MavsdkVehicle
-from drivers.sim.vehicle import SimVehicle
+from drivers.sim.vehicle import SimVehicle, geo_to_enu
 
 from conftest import wait_until  # noqa: F401  (the harness's users import it from here)
 
@@ -65,3 +65,17 @@ class Pair:
         finally:
             self.sim.stop()
             self.lt.close()
+
+
+def local(v: Pair) -> tuple[float, float]:
+    """Where the station sees the vehicle, (east, north) metres from the simulator's home."""
+    pos = v.state.position
+    return geo_to_enu(v.sim.home, pos.latitude_deg, pos.longitude_deg)
+
+
+def take_off(v: Pair, alt: float, *, within_m: float = 0.4) -> None:
+    """Arm, take off to `alt` and wait until the station sees it hovering there."""
+    v.run(v.link.arm())
+    v.run(v.link.takeoff(alt))
+    wait_until(lambda: v.state.relative_altitude_m > alt - within_m and v.state.flight_mode == "HOLD",
+               f"hovering at {alt} m", show=lambda: v.state)

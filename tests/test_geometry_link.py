@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from _vehicle_harness import FAST, Pair, wait_until
+from _vehicle_harness import FAST, Pair, take_off, wait_until
 from drivers.sim.vehicle import enu_to_geo
 from drivers.vehicle_pose import TelemetryGeometry
 from fusion.camera_pose import GeometrySettings
@@ -63,13 +63,6 @@ def fresh_geometry(v, settings: GeometrySettings | None = None) -> TelemetryGeom
     return g
 
 
-def take_off(v, alt: float) -> None:
-    v.run(v.link.arm())
-    v.run(v.link.takeoff(alt))
-    wait_until(lambda: v.state.relative_altitude_m > alt - 0.3 and v.state.flight_mode == "HOLD",
-               f"hovering at {alt} m", show=lambda: v.state)
-
-
 def rotation_error_deg(a, b) -> float:
     r = camera_rotation(a).T @ camera_rotation(b)
     return math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2))))
@@ -108,7 +101,7 @@ def test_intrinsics_come_from_camera_information(v):
 
 
 def test_pose_at_hover_and_in_a_turn_matches_the_truth(v):
-    take_off(v, 8.0)
+    take_off(v, 8.0, within_m=0.3)
     v.run(v.link.set_gimbal(-45.0, 0.0))
     wait_until(lambda: abs(v.sim.true_pose().gimbal_pitch_deg + 45.0) < 0.1, "gimbal at -45")
     time.sleep(0.5)  # past the slew's last telemetry
@@ -133,7 +126,7 @@ def test_pose_at_hover_and_in_a_turn_matches_the_truth(v):
 
 
 def test_pose_during_a_gimbal_slew_matches_the_truth(v):
-    take_off(v, 6.0)
+    take_off(v, 6.0, within_m=0.3)
     log = TruthLog(v.sim)
     v.run(v.link.set_gimbal(-90.0, 40.0))
     wait_until(lambda: abs(v.sim.true_pose().gimbal_pitch_deg + 90.0) < 0.1, "the slew to the nadir")

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from _vehicle_harness import Pair, wait_until
-from drivers.sim.vehicle import enu_to_geo, geo_to_enu
+from _vehicle_harness import local, take_off, wait_until
+from drivers.sim.vehicle import enu_to_geo
 from drivers.tlog import read_tlog
 from drivers.vehicle import (DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION, NAV_LAND, NAV_TAKEOFF, NAV_WAYPOINT,
                              CommandDenied, CommandTimeout, MissionItem, MissionPlan, NotConnected,
@@ -16,29 +16,9 @@ from drivers.vehicle import (DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION, NAV_LAND
 NAN = float("nan")
 
 
-@pytest.fixture(scope="module")
-def pair(tmp_path_factory):
-    p = Pair(tlog_path=tmp_path_factory.mktemp("tlog") / "link.tlog")
-    yield p
-    p.close()
-
-
 @pytest.fixture
-def v(pair):
-    pair.reset()
-    return pair
-
-
-def local(v) -> tuple[float, float]:
-    pos = v.state.position
-    return geo_to_enu(v.sim.home, pos.latitude_deg, pos.longitude_deg)
-
-
-def take_off(v, alt: float) -> None:
-    v.run(v.link.arm())
-    v.run(v.link.takeoff(alt))
-    wait_until(lambda: v.state.relative_altitude_m > alt - 0.4 and v.state.flight_mode == "HOLD",
-               f"hovering at {alt} m", show=lambda: v.state)
+def v(vehicle):  # conftest's: the module's pair, reset
+    return vehicle
 
 
 def test_telemetry_fills_the_vehicle_state(v):
@@ -231,7 +211,8 @@ def test_link_loss_detected_reported_and_recovered(v):
     v.run(v.link.disarm())
 
 
-def test_tlog_holds_both_directions(pair):
+def test_tlog_holds_both_directions(vehicle_pair):
+    pair = vehicle_pair
     pair.link._tlog._f.flush()
     tl = read_tlog(pair.link.tlog_path)
     assert tl.autopilot == "PX4" and tl.messages > 100

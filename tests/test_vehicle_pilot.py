@@ -9,38 +9,19 @@ import time
 
 import pytest
 
-from _vehicle_harness import Pair, wait_until
+from _vehicle_harness import local, take_off, wait_until
 from drivers import flight_modes
 from drivers.geofence import FenceCircle, FenceError, FencePolygon, Geofence, RallyPoint, fence_from_plan
 from drivers.params_file import ParamsFileError, ParamValue, check_against, format_qgc, parse_params
-from drivers.sim.vehicle import enu_to_geo, geo_to_enu
+from drivers.sim.vehicle import enu_to_geo
 from drivers.vehicle import CommandDenied, VehicleError
 
 
-@pytest.fixture(scope="module")
-def pair():
-    p = Pair()
-    yield p
-    p.close()
-
-
 @pytest.fixture
-def v(pair):
-    pair.reset()
-    pair.run(pair.link.upload_geofence(Geofence()))
-    return pair
-
-
-def local(v) -> tuple[float, float]:
-    pos = v.state.position
-    return geo_to_enu(v.sim.home, pos.latitude_deg, pos.longitude_deg)
-
-
-def take_off(v, alt: float) -> None:
-    v.run(v.link.arm())
-    v.run(v.link.takeoff(alt))
-    wait_until(lambda: v.state.relative_altitude_m > alt - 0.4 and v.state.flight_mode == "HOLD",
-               f"hovering at {alt} m", show=lambda: v.state)
+def v(vehicle):
+    """conftest's vehicle, with no geofence left from an earlier test."""
+    vehicle.run(vehicle.link.upload_geofence(Geofence()))
+    return vehicle
 
 
 def last_command(v, cmd: int):

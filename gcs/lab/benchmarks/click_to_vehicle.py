@@ -5,12 +5,12 @@ machine clock). Goal: median <= 200 ms."""
 from __future__ import annotations
 
 import argparse
-import asyncio
 import copy
 import json
 import statistics
-import threading
 import time
+
+from gcs.lab.benchmarks._station import StationThread
 
 BUTTONS = (("Take photo", 2000), ("Set speed", 178))  # (button, the MAVLink command it sends)
 CLICK_PROBE_JS = """window.__clicks = []; document.addEventListener('click', e => {
@@ -52,64 +52,52 @@ def run(args: argparse.Namespace) -> int:
 
     # the vehicle routes messages by its table: this instance's table times the commands on their way in
     sim.MESSAGES = {**sim.MESSAGES, "COMMAND_LONG": timed_command, "COMMAND_INT": timed_command}
-    holder: dict = {}
-
-    def station_main() -> None:
-        async def go():
-            station = bootstrap(cfg, sim=sim, web=True)
-            holder["station"], holder["loop"] = station, asyncio.get_running_loop()
-            await station.run(3600)
-
-        asyncio.run(go())
-
-    th = threading.Thread(target=station_main, name="station", daemon=True)
-    th.start()
     try:
-        deadline = time.monotonic() + 60
-        while "station" not in holder or holder["station"].ctx.web is None \
-                or not holder["station"].state.vehicle.connected:
-            if time.monotonic() > deadline or not th.is_alive():
-                print("click-to-vehicle: the station did not start")
+        with StationThread(lambda: bootstrap(cfg, sim=sim, web=True), run_s=3600) as st:
+            if not st.wait(lambda s: s.ctx.web is not None and s.state.vehicle.connected):
+                print(f"click-to-vehicle: the station did not start{f' ({st.error!r})' if st.error else ''}")
                 return 1
-            time.sleep(0.1)
-        lat: dict[str, list[float]] = {b: [] for b, _ in BUTTONS}
-        with B.browser(viewport=(1280, 900)) as ctx:
-            page = ctx.new_page()
-            page.set_default_timeout(90_000)
-            page.add_init_script(CLICK_PROBE_JS)
-            page.goto(holder["station"].ctx.web["pilot"].url)
-            page.wait_for_selector("text=Select person", timeout=90_000)
-            B.take_control(page, timeout_ms=90_000)
-            page.get_by_role("tab", name="Vehicle").click()
-            page.wait_for_timeout(1000)
-            for k in range(args.clicks):
-                for label, cmd in BUTTONS:
-                    n0 = len(arrived)
-                    page.get_by_role("button", name=label, exact=True).click()
-                    t_click = page.evaluate("window.__clicks[window.__clicks.length - 1][1]")
-                    end = time.monotonic() + 5.0
-                    got = None
-                    while got is None and time.monotonic() < end:
-                        got = next((t for c, t in arrived[n0:] if c == cmd), None)
-                        time.sleep(0.002)
-                    if got is not None:
-                        lat[label].append(got - t_click)
-                    page.wait_for_timeout(args.gap * 1000)
-        every = [x for v in lat.values() for x in v]
-        result = {"clicks": len(every), "median_ms": round(statistics.median(every), 1) if every else None,
-                  "p95_ms": round(_percentile(every, 95), 1),
-                  "per_button_median_ms": {b: round(statistics.median(v), 1) for b, v in lat.items() if v},
-                  "lost": args.clicks * len(BUTTONS) - len(every), "goal_median_ms": 200.0}
-        result["meets_goal"] = bool(every) and result["median_ms"] <= 200.0
-        print(f"click -> MAVLink command at the vehicle, {result['clicks']} clicks "
-              f"({', '.join(b for b, _ in BUTTONS)}): median {result['median_ms']} ms, p95 {result['p95_ms']} ms, "
-              f"{result['lost']} lost; goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
-        if args.out:
-            with open(args.out, "w") as f:
-                json.dump(result, f, indent=2)
-        return 0
+            return _clicks(args, st.station.ctx.web["pilot"].url, arrived)
     finally:
-        if "loop" in holder:
-            holder["loop"].call_soon_threadsafe(holder["station"].stop)
-        th.join(timeout=60)
         sim.stop()
+
+
+def _clicks(args: argparse.Namespace, url: str, arrived: list[tuple[int, float]]) -> int:
+    from gcs.lab.benchmarks import _browser as B
+
+    lat: dict[str, list[float]] = {b: [] for b, _ in BUTTONS}
+    with B.browser(viewport=(1280, 900)) as ctx:
+        page = ctx.new_page()
+        page.set_default_timeout(90_000)
+        page.add_init_script(CLICK_PROBE_JS)
+        page.goto(url)
+        page.wait_for_selector("text=Select person", timeout=90_000)
+        B.take_control(page, timeout_ms=90_000)
+        page.get_by_role("tab", name="Vehicle").click()
+        page.wait_for_timeout(1000)
+        for k in range(args.clicks):
+            for label, cmd in BUTTONS:
+                n0 = len(arrived)
+                page.get_by_role("button", name=label, exact=True).click()
+                t_click = page.evaluate("window.__clicks[window.__clicks.length - 1][1]")
+                end = time.monotonic() + 5.0
+                got = None
+                while got is None and time.monotonic() < end:
+                    got = next((t for c, t in arrived[n0:] if c == cmd), None)
+                    time.sleep(0.002)
+                if got is not None:
+                    lat[label].append(got - t_click)
+                page.wait_for_timeout(args.gap * 1000)
+    every = [x for v in lat.values() for x in v]
+    result = {"clicks": len(every), "median_ms": round(statistics.median(every), 1) if every else None,
+              "p95_ms": round(_percentile(every, 95), 1),
+              "per_button_median_ms": {b: round(statistics.median(v), 1) for b, v in lat.items() if v},
+              "lost": args.clicks * len(BUTTONS) - len(every), "goal_median_ms": 200.0}
+    result["meets_goal"] = bool(every) and result["median_ms"] <= 200.0
+    print(f"click -> MAVLink command at the vehicle, {result['clicks']} clicks "
+          f"({', '.join(b for b, _ in BUTTONS)}): median {result['median_ms']} ms, p95 {result['p95_ms']} ms, "
+          f"{result['lost']} lost; goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0

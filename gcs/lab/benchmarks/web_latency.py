@@ -18,10 +18,11 @@ import argparse
 import asyncio
 import copy
 import json
-import threading
 import time
 
 import numpy as np
+
+from gcs.lab.benchmarks._station import StationThread
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,7 +91,6 @@ def run(args: argparse.Namespace) -> int:
     cfg["web"]["port"] = 0
     cfg["web"]["supervisor_port"] = 0
     captured: dict[int, float] = {}
-    holder: dict = {}
     sim = None
     if not args.no_vehicle:
         from drivers.sim.vehicle import SimVehicle
@@ -101,91 +101,84 @@ def run(args: argparse.Namespace) -> int:
     async def feed(station):
         await _world_feed(station, scenario=args.scenario, fps=args.fps, captured=captured)
 
-    def station_main() -> None:
-        async def go():
-            if sim is None:
-                from gcs.stages.alerts import alerts_stage
-                from gcs.stages.web import web_stage
-                from gcs.station import Station
+    def build():
+        if sim is not None:
+            return bootstrap(cfg, sim=sim, web=True, extra_stages=[("world_feed", feed)])
+        from gcs.stages.alerts import alerts_stage
+        from gcs.stages.web import web_stage
+        from gcs.station import Station
 
-                station = Station(cfg)
-                station.add_stage("alerts", alerts_stage)
-                station.add_stage("web", web_stage)
-                station.add_stage("world_feed", feed)
-            else:
-                station = bootstrap(cfg, sim=sim, web=True, extra_stages=[("world_feed", feed)])
-            holder["station"], holder["loop"] = station, asyncio.get_running_loop()
-            await station.run(args.seconds + 300)
+        station = Station(cfg)
+        station.add_stage("alerts", alerts_stage)
+        station.add_stage("web", web_stage)
+        station.add_stage("world_feed", feed)
+        return station
 
-        asyncio.run(go())
-
-    th = threading.Thread(target=station_main, name="station", daemon=True)
-    th.start()
     try:
-        deadline = time.monotonic() + 60
-        while "station" not in holder or holder["station"].ctx.web is None:
-            if time.monotonic() > deadline or not th.is_alive():
-                print("web-latency: the station did not start its web view")
+        with StationThread(build, run_s=args.seconds + 300) as st:
+            if not st.wait(lambda s: s.ctx.web is not None):
+                print(f"web-latency: the station did not start its web view{f' ({st.error!r})' if st.error else ''}")
                 return 1
-            time.sleep(0.1)
-        station = holder["station"]
-        views = station.ctx.web
-        encoded: dict[int, float] = {}
-        views["pilot"].encoder.on_encoded = lambda seq, t: encoded.setdefault(seq, t)
-        w, h = (int(v) for v in args.viewport.split("x"))
-        with B.browser(viewport=(w, h)) as ctx:
-            page = B.open_page(ctx, views["pilot"].url)
-            t_ready = time.time()  # the page shows its panels: from here on every frame counts
-            if args.pages == 2:
-                B.open_page(ctx, views["supervisor"].url)
-            B.wait_streaming(page, min_fps=3)
-            n0 = len(B.frames(page))
-            s0 = station.state.frame.seq
-            t0 = time.time()
-            page.wait_for_timeout(args.seconds * 1000)
-            elapsed = time.time() - t0
-            everything = B.frames(page)
-            recs = everything[n0:]
-            produced = station.state.frame.seq - s0
-        lat = [r[2] - captured[r[0]] * 1000.0 for r in recs if r[2] is not None and r[0] in captured]
-        made = [r[1] - captured[r[0]] * 1000.0 for r in recs if r[0] in captured]
-        enc = [(encoded[r[0]] - captured[r[0]]) * 1000.0 for r in recs if r[0] in captured and r[0] in encoded]
-        start = _startup(everything, captured, t_ready, args.startup_seconds)
-        every = [r[2] - captured[r[0]] * 1000.0 for r in everything
-                 if r[2] is not None and captured.get(r[0], 0.0) >= t_ready]
-        result = {
-            "frames_painted": len(lat), "seconds": round(elapsed, 2),
-            "painted_fps": round(len(recs) / elapsed, 2), "station_fps": round(produced / elapsed, 2),
-            "latency_median_ms": round(_percentile(lat, 50), 1), "latency_p95_ms": round(_percentile(lat, 95), 1),
-            "to_blob_median_ms": round(_percentile(made, 50), 1),
-            "to_encoded_median_ms": round(_percentile(enc, 50), 1),
-            "pages": args.pages, "viewport": args.viewport, "fps": args.fps, "vehicle": sim is not None,
-            "goal_median_ms": 200.0,
-            "startup": start,
-            "after_open_p95_ms": round(_percentile(every, 95), 1),
-            "after_open_painted": len(every),
-            "goal_p95_ms": 250.0,
-        }
-        result["meets_goal"] = bool(result["latency_median_ms"] <= 200.0)
-        print(f"web latency (capture -> painted in chromium), {result['frames_painted']} frames "
-              f"over {result['seconds']} s")
-        print(f"  median {result['latency_median_ms']} ms   p95 {result['latency_p95_ms']} ms")
-        print(f"  medians from capture: JPEG ready {result['to_encoded_median_ms']} ms, in the page "
-              f"{result['to_blob_median_ms']} ms, painted {result['latency_median_ms']} ms")
-        print(f"  painted {result['painted_fps']} fps of {result['station_fps']} fps produced; "
-              f"goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
-        print(f"  the first {args.startup_seconds:g} s after the page opened: {start['painted']} of "
-              f"{start['produced']} frames painted, median {start['median_ms']} ms, p95 {start['p95_ms']} ms, "
-              f"longest gap {start['longest_gap_ms']} ms")
-        print(f"  p95 over every frame captured after the page opened: {result['after_open_p95_ms']} ms "
-              f"(goal <= 250 ms)")
-        if args.out:
-            with open(args.out, "w") as f:
-                json.dump(result, f, indent=2)
-        return 0
+            return _measure(args, st.station, captured, sim is not None)
     finally:
-        if "loop" in holder:
-            holder["loop"].call_soon_threadsafe(holder["station"].stop)
-        th.join(timeout=60)
         if sim is not None:
             sim.stop()
+
+
+def _measure(args: argparse.Namespace, station, captured: dict[int, float], vehicle: bool) -> int:
+    from gcs.lab.benchmarks import _browser as B
+
+    views = station.ctx.web
+    encoded: dict[int, float] = {}
+    views["pilot"].encoder.on_encoded = lambda seq, t: encoded.setdefault(seq, t)
+    w, h = (int(v) for v in args.viewport.split("x"))
+    with B.browser(viewport=(w, h)) as ctx:
+        page = B.open_page(ctx, views["pilot"].url)
+        t_ready = time.time()  # the page shows its panels: from here on every frame counts
+        if args.pages == 2:
+            B.open_page(ctx, views["supervisor"].url)
+        B.wait_streaming(page, min_fps=3)
+        n0 = len(B.frames(page))
+        s0 = station.state.frame.seq
+        t0 = time.time()
+        page.wait_for_timeout(args.seconds * 1000)
+        elapsed = time.time() - t0
+        everything = B.frames(page)
+        recs = everything[n0:]
+        produced = station.state.frame.seq - s0
+    lat = [r[2] - captured[r[0]] * 1000.0 for r in recs if r[2] is not None and r[0] in captured]
+    made = [r[1] - captured[r[0]] * 1000.0 for r in recs if r[0] in captured]
+    enc = [(encoded[r[0]] - captured[r[0]]) * 1000.0 for r in recs if r[0] in captured and r[0] in encoded]
+    start = _startup(everything, captured, t_ready, args.startup_seconds)
+    every = [r[2] - captured[r[0]] * 1000.0 for r in everything
+             if r[2] is not None and captured.get(r[0], 0.0) >= t_ready]
+    result = {
+        "frames_painted": len(lat), "seconds": round(elapsed, 2),
+        "painted_fps": round(len(recs) / elapsed, 2), "station_fps": round(produced / elapsed, 2),
+        "latency_median_ms": round(_percentile(lat, 50), 1), "latency_p95_ms": round(_percentile(lat, 95), 1),
+        "to_blob_median_ms": round(_percentile(made, 50), 1),
+        "to_encoded_median_ms": round(_percentile(enc, 50), 1),
+        "pages": args.pages, "viewport": args.viewport, "fps": args.fps, "vehicle": vehicle,
+        "goal_median_ms": 200.0,
+        "startup": start,
+        "after_open_p95_ms": round(_percentile(every, 95), 1),
+        "after_open_painted": len(every),
+        "goal_p95_ms": 250.0,
+    }
+    result["meets_goal"] = bool(result["latency_median_ms"] <= 200.0)
+    print(f"web latency (capture -> painted in chromium), {result['frames_painted']} frames "
+          f"over {result['seconds']} s")
+    print(f"  median {result['latency_median_ms']} ms   p95 {result['latency_p95_ms']} ms")
+    print(f"  medians from capture: JPEG ready {result['to_encoded_median_ms']} ms, in the page "
+          f"{result['to_blob_median_ms']} ms, painted {result['latency_median_ms']} ms")
+    print(f"  painted {result['painted_fps']} fps of {result['station_fps']} fps produced; "
+          f"goal median <= 200 ms: {'met' if result['meets_goal'] else 'NOT met'}")
+    print(f"  the first {args.startup_seconds:g} s after the page opened: {start['painted']} of "
+          f"{start['produced']} frames painted, median {start['median_ms']} ms, p95 {start['p95_ms']} ms, "
+          f"longest gap {start['longest_gap_ms']} ms")
+    print(f"  p95 over every frame captured after the page opened: {result['after_open_p95_ms']} ms "
+          f"(goal <= 250 ms)")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
