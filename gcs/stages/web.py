@@ -64,10 +64,12 @@ class ShownFrame:
             raise TypeError(f"a tracked frame is a (Frame, [TrackSnapshot]) pair, got {type(frame).__name__}")
         self._tracked, self._tracked_at_s = (frame, list(tracks)), now_s
 
+    def tracking(self, now_s: float) -> bool:
+        """Tracked frames are what is shown (a new bare frame changes nothing on the page)."""
+        return self._tracked is not None and now_s - self._tracked_at_s <= self.stale_s
+
     def now(self, now_s: float) -> tuple[Frame | None, list[TrackSnapshot]]:
-        if self._tracked is not None and now_s - self._tracked_at_s <= self.stale_s:
-            return self._tracked
-        return self._bare, []
+        return self._tracked if self.tracking(now_s) else (self._bare, [])
 
 
 class ViewStateBuilder:
@@ -284,8 +286,9 @@ async def web_stage(station) -> None:
                                mission_enu_m=plan_path or station.ctx.mission_enu_m,
                                no_go_zones_en_m=zones_cfg + plan_zones)
             await asyncio.to_thread(_render_all, views, vs)
-            # next round: as soon as a frame or a tracked frame arrives (video latency), at least every `period`
-            await _next_arrival((frames, tracked), max(0.0, period - (loop.time() - t0)))
+            # next round: as soon as what is shown has a newer frame (video latency), at least every `period`
+            await _next_arrival((tracked,) if shown.tracking(now) else (frames, tracked),
+                                max(0.0, period - (loop.time() - t0)))
     finally:
         intents.close()
         tracked.close()
