@@ -20,8 +20,8 @@ It sets station.ctx.web = {"pilot": WebView, "supervisor": WebView} once serving
 from __future__ import annotations
 
 import asyncio
-import logging
 import dataclasses
+import logging
 import math
 import sys
 import time
