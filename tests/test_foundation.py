@@ -48,6 +48,23 @@ def test_latest_topic_keeps_only_newest_while_fifo_keeps_all():
     assert telem == [0, 1, 2, 3, 4]
 
 
+def test_waiting_on_a_subscription_leaves_the_item_for_its_reader():
+    async def go():
+        bus = Bus()
+        a, b = bus.subscribe("a", policy="latest"), bus.subscribe("b")
+        waiter = asyncio.ensure_future(asyncio.wait([asyncio.ensure_future(a.wait()),
+                                                     asyncio.ensure_future(b.wait())],
+                                                    return_when=asyncio.FIRST_COMPLETED))
+        await asyncio.sleep(0)
+        assert not waiter.done() and a.empty()  # nothing published: still waiting
+        bus.publish("b", "x")
+        await asyncio.wait_for(waiter, 5)
+        return a.empty(), b.drain()
+
+    a_empty, got = asyncio.run(go())
+    assert a_empty and got == ["x"]
+
+
 def test_fifo_overflow_is_counted_not_silent():
     async def go():
         bus = Bus()
