@@ -52,7 +52,9 @@ class WatchObs:
     """One watch sample (watch clock): a posture and/or motion features from its IMU.
 
     `acc_lin_m_s2`: magnitude of linear acceleration (gravity removed), averaged over the sample's
-    period; `heading_deg`: magnetometer heading, clockwise from north. `arrival_s`, when known, lets
+    period; `heading_deg`: magnetometer heading, clockwise from north; `yaw_rate_deg_s`: the gyro's
+    rate about gravity (`fusion.motion_terms.imu_yaw_rate`), positive clockwise seen from above like
+    the heading, averaged over the sample's period: the wearer's turn rate, whatever the watch's axis. `arrival_s`, when known, lets
     a matcher estimate a coarse clock offset (watch clock minus arrival) before any posture agrees.
     """
 
@@ -63,6 +65,7 @@ class WatchObs:
     acc_lin_m_s2: float | None = None
     heading_deg: float | None = None
     arrival_s: float | None = None  # when the station received it (station clock), if known
+    yaw_rate_deg_s: float | None = None
 
 
 class Matcher(Protocol):

@@ -35,6 +35,7 @@ import numpy as np
 
 from fusion.identity import WatchObs
 from fusion.methods.aerotag import _NP, AeroTagMatcher, _matmul, _WatchStore
+from fusion.motion_terms import MotionEvidence, MotionTerms
 
 
 def _confusion(error: float) -> np.ndarray:
@@ -49,7 +50,8 @@ class PairwiseMatcher(AeroTagMatcher):
     def __init__(self, *, video_error: float = 0.2, watch_error: float = 0.2, tag_threshold_nats: float = 2.0,
                  inherit_weight: float = 0.7, motion_error: float = 0.25, still_acc_m_s2: float = 0.5,
                  motion_weight: float = 0.3, moving_m_s: float = 0.4, swap_nats: float | None = 4.0,
-                 far_switch_nats: float | None = None, memory_s: float | None = 90.0, **kw) -> None:
+                 far_switch_nats: float | None = None, memory_s: float | None = 90.0,
+                 motion_terms=None, **kw) -> None:
         for name, v in (("video_error", video_error), ("watch_error", watch_error)):
             if not 0 < v < 1 - 1.0 / _NP:  # beyond, a label would say more about the wrong postures
                 raise ValueError(f"{name} must be in (0, {1 - 1.0 / _NP:.2f})")
@@ -70,11 +72,17 @@ class PairwiseMatcher(AeroTagMatcher):
         # stop/start: P(both sides say "moving" or "still" alike) under one person and under two
         self._motion_err = float(motion_error)
         self._acc = _WatchStore()  # the watches' linear acceleration, in the store's heading column
+        # learned motion terms (fusion/motion_terms.py), given as MotionTerms or a saved file's path;
+        # they replace the stop/start table above, whose error rate is a guess
+        self._mterms = None if motion_terms is None else MotionEvidence(
+            motion_terms if isinstance(motion_terms, MotionTerms) else MotionTerms.load(motion_terms), _WatchStore)
 
     # ------------------------------------------------------------ input
     def _on_new_watch(self, watch_id: str) -> None:
         super()._on_new_watch(watch_id)
         self._acc.add_watch()
+        if self._mterms is not None:
+            self._mterms.add_watch()
 
     def add_watch(self, obs: WatchObs) -> None:
         if obs.acc_lin_m_s2 is not None and not (math.isfinite(obs.acc_lin_m_s2) and obs.acc_lin_m_s2 >= 0):
@@ -82,6 +90,8 @@ class PairwiseMatcher(AeroTagMatcher):
         super().add_watch(obs)
         if obs.acc_lin_m_s2 is not None:
             self._acc.add(self._w[obs.watch_id], obs.t_s, None, obs.acc_lin_m_s2)
+        if self._mterms is not None:
+            self._mterms.add(self._w[obs.watch_id], obs)
 
     # ------------------------------------------------------------ evidence
     def _posture_lr(self, pvn: np.ndarray, pw: np.ndarray) -> np.ndarray:
@@ -143,6 +153,10 @@ class PairwiseMatcher(AeroTagMatcher):
         return math.hypot(h[k][1] - h[j][1], h[k][2] - h[j][2]) / dt if dt > 0 else math.nan
 
     def _extra_log_lr(self, t_s, step, sel, w):
+        if self._mterms is not None:
+            return w[:, None] * self._mterms.log_lr(t_s, [self.tracks[o.track_id].en_history for o in step],
+                                                    self.lags, self._lag_map[sel], self._store,
+                                                    self.watch_tolerance_s)
         return w[:, None] * self._motion_log_lr(t_s, step, self._lag_map[sel])
 
     def _accumulate(self, step, sel, w, logz) -> None:

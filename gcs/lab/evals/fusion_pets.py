@@ -5,7 +5,9 @@ once into the cache, or --tracks FILE); their foot points go to the ground throu
 to the ground truth's own pixel/metre pairs (the PETS calibration is not shipped; this plays the role
 of the paper's ground markers). Watches are synthesised per ground-truth person from the real ground
 trajectory: compass heading = direction of travel + noise, linear acceleration by gait, posture
-walk/stand by speed with classifier errors, each on its own offset and drifting clock; a fraction of
+walk/stand by speed with classifier errors, gyro yaw rate = the smoothed trajectory's turn rate plus
+arm-swing noise and a gyro bias (its own random stream, so the other fields do not change with it),
+each on its own offset and drifting clock; a fraction of
 people wear none, and a few watches belong to nobody in view. The video posture is walk/stand from the
 track's own ground speed (no pose model in this loop). A track's right answer is the watch of the
 ground-truth person it overlaps (IoU >= 0.5, one-to-one per frame), *unknown* for a person without a
@@ -42,8 +44,27 @@ def _iou(a, b):
     return iou_matrix(xywh_to_xyxy(a), xywh_to_xyxy(b))
 
 
-def build_stream(sc: dict, gt, tracks, seed: int):
-    """Events for run_matcher, truth (t, track) -> gt person or None, person -> watch or None."""
+def _turn_rate(t, e, n, walk_m_s: float) -> "np.ndarray":
+    """The walker's turn rate (deg/s, clockwise) along a trajectory: 0 where it stands."""
+    import numpy as np
+    from scipy.ndimage import gaussian_filter1d
+
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    # the annotations jitter by a few centimetres a frame; a body turns smoothly over ~1 s
+    es, ns = (gaussian_filter1d(x, 0.5 / dt, mode="nearest") for x in (e, n))
+    ve, vn = np.gradient(es, t), np.gradient(ns, t)
+    head = np.unwrap(np.arctan2(ve, vn))
+    rate = np.degrees(np.gradient(head, t))
+    rate[np.hypot(ve, vn) < walk_m_s] = 0.0
+    return rate
+
+
+def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
+    """Events for run_matcher, truth (t, track) -> gt person or None, person -> watch or None.
+
+    With `samples` (a dict), each watch's samples are also put there as station-time arrays
+    (watch id -> {"t", "acc", "yaw"}): what a calibration pairs with the tracks.
+    """
     import cv2
     import numpy as np
     from scipy.optimize import linear_sum_assignment
@@ -55,6 +76,7 @@ def build_stream(sc: dict, gt, tracks, seed: int):
     fps = float(sc["video"]["fps"])
     ws, vp = sc["watches"], sc["video_posture"]
     rng = np.random.default_rng(seed)
+    rng_yaw = np.random.default_rng([seed, 1])
     gt = gt[gt[:, 6] != 0]
     foot = np.stack([gt[:, 2] + gt[:, 4] / 2, gt[:, 3] + gt[:, 5]], axis=1)
     h, _ = cv2.findHomography(foot, gt[:, 7:9], cv2.RANSAC, 0.5)
@@ -70,6 +92,9 @@ def build_stream(sc: dict, gt, tracks, seed: int):
         t_grid = np.arange(traj_t[0], traj_t[-1], 1.0 / ws["rate_hz"]) + rng.uniform(0, 1.0 / ws["rate_hz"])
         e = np.interp(t_grid, traj_t, traj_en[:, 0])
         n = np.interp(t_grid, traj_t, traj_en[:, 1])
+        turn = np.interp(t_grid, traj_t, _turn_rate(traj_t, traj_en[:, 0], traj_en[:, 1], vp["walk_m_s"]))
+        bias = rng_yaw.uniform(-1, 1) * ws.get("yaw_bias_deg_s", 0.0)
+        keep = samples.setdefault(watch_id, {"t": [], "acc": [], "yaw": []}) if samples is not None else None
         heading = 0.0
         for k, t in enumerate(t_grid):
             j = max(0, k - int(ws["rate_hz"]))
@@ -85,8 +110,15 @@ def build_stream(sc: dict, gt, tracks, seed: int):
             acc = abs(rng.normal(1.5, 0.4)) if walking else abs(rng.normal(0.15, 0.1))
             hd = (heading + rng.normal(0, ws["heading_noise_deg"])) % 360
             t_station = t + t_shift
+            yaw = float(turn[k] + bias + rng_yaw.normal(0, ws.get("yaw_noise_deg_s", 0.0) if walking
+                                                        else ws.get("yaw_still_noise_deg_s", 0.0)))
             events.append((t_station, 0, WatchObs(round(t_station * (1 + drift) + off, 4), watch_id, label,
-                                                  acc_lin_m_s2=float(acc), heading_deg=float(hd))))
+                                                  acc_lin_m_s2=float(acc), heading_deg=float(hd),
+                                                  yaw_rate_deg_s=yaw)))
+            if keep is not None:
+                keep["t"].append(t_station)
+                keep["acc"].append(float(acc))
+                keep["yaw"].append(yaw)
 
     trajs = {}
     for p in people:
