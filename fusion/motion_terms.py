@@ -57,6 +57,16 @@ def imu_yaw_rate(acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray) -> float:
     return -math.degrees(float(gyro.mean(axis=0) @ (up / g)))
 
 
+def yaw_offsets_s(span_s: float) -> np.ndarray:
+    """Where a watch's yaw-rate samples are averaged (s from the step): over the span the track's turn spans.
+
+    The track's turn compares the directions of travel of [t - 2 span, t - span] and [t - span, t],
+    i.e. the turn made between their midpoints; the watch's mean yaw rate there (0.5-s samples) is
+    the same quantity.
+    """
+    return -span_s + np.arange(-0.5 * span_s + 0.25, 0.5 * span_s, 0.5)
+
+
 def _first(x):
     return x[0]
 
@@ -232,7 +242,10 @@ class MotionEvidence:
             if t.name == "moving":
                 out += t(feats[:, :1], acc_now)
             elif t.name == "turn":
-                out += t(feats[:, 1:2], at(self._yaw, -sp))
+                yaw = np.stack([at(self._yaw, d) for d in yaw_offsets_s(sp)])
+                with np.errstate(all="ignore"):
+                    mean = np.nanmean(yaw, axis=0) if len(yaw) > 1 else yaw[0]
+                out += t(feats[:, 1:2], mean)
             else:
                 out += t(feats[:, 2:3], acc_now - at(self._acc, -1.5 * sp))
         return out

@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tracks", default=None, help="MOTChallenge tracks of vtest.avi (default: run gcs track once, cached)")
     p.add_argument("--methods", default="bystander,aerotag,pairwise,paper-posture,paper-trajectory")
     p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds")
+    p.add_argument("--compass-offset-deg", type=float, default=None,
+                   help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
 
 
 def _load_mot(path: Path):
@@ -94,6 +96,8 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
         n = np.interp(t_grid, traj_t, traj_en[:, 1])
         turn = np.interp(t_grid, traj_t, _turn_rate(traj_t, traj_en[:, 0], traj_en[:, 1], vp["walk_m_s"]))
         bias = rng_yaw.uniform(-1, 1) * ws.get("yaw_bias_deg_s", 0.0)
+        # a wrist watch's axis points anywhere: its compass is the direction of travel plus a constant
+        compass_off = rng_yaw.uniform(-1, 1) * ws.get("compass_offset_deg", 0.0)
         keep = samples.setdefault(watch_id, {"t": [], "acc": [], "yaw": []}) if samples is not None else None
         heading = 0.0
         for k, t in enumerate(t_grid):
@@ -108,7 +112,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
             if rng.random() < ws["posture_error"]:
                 label = POSTURES[(POSTURES.index(label) + int(rng.integers(1, 4))) % 4]
             acc = abs(rng.normal(1.5, 0.4)) if walking else abs(rng.normal(0.15, 0.1))
-            hd = (heading + rng.normal(0, ws["heading_noise_deg"])) % 360
+            hd = (heading + rng.normal(0, ws["heading_noise_deg"]) + compass_off) % 360
             t_station = t + t_shift
             yaw = float(turn[k] + bias + rng_yaw.normal(0, ws.get("yaw_noise_deg_s", 0.0) if walking
                                                         else ws.get("yaw_still_noise_deg_s", 0.0)))
@@ -179,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
     if sc.get("kind") != "replay":
         print(f"gcs eval fusion-pets: {path} is not a replay scenario (kind = \"replay\")")
         return 2
+    if args.compass_offset_deg is not None:
+        sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
     methods = [m for m in args.methods.split(",") if m]
     for m in methods:
         if m not in METHODS:

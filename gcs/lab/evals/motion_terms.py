@@ -1,0 +1,244 @@
+"""Motion terms learned on PETS09-S2L1 persons, measured on the others (`gcs eval motion-terms`).
+
+The people of the ground truth are split into folds. For each fold: the tables of fusion/motion_terms.py
+are counted on the other folds' people (their tracks against their own and each other's synthesised
+watches, on the training synthesis seeds), one common temper weight is chosen on those same people
+and seeds, and then everything is measured on this fold's people with the evaluation seeds (watch
+noise, clocks and who wears a watch all drawn anew). Each person is measured exactly once, by tables
+that never saw them. Reported: each term on its own (how well one step's ratio separates a track's
+own watch from the others: AUC, mean nats), then `pairwise` with each term alone and all together
+against every method, MOTA over the people's observations (false tracks left out: they belong to no
+fold), and the share of a watchless person's observations given a watch.
+"""
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+BASELINES = "pairwise,aerotag,calibrated,paper-posture,paper-trajectory"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="pets09")
+    p.add_argument("--tracks", default=None,
+                   help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
+    p.add_argument("--train-seeds", default="1,2,3", help="watch synthesis seeds the tables are counted on")
+    p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds measured on (held out)")
+    p.add_argument("--folds", type=int, default=2)
+    p.add_argument("--weights", default="0.1,0.25,0.5", help="temper weights tried on the training people")
+    p.add_argument("--methods", default=BASELINES, help="methods run beside pairwise + motion terms")
+    p.add_argument("--compass-offset-deg", type=float, default=None,
+                   help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
+    p.add_argument("--span-s", type=float, default=2.0, help="the track features' span")
+    p.add_argument("--save", default=None, help="write the tables learned on ALL people here (JSON)")
+
+
+def _nearest(t, v, q, tol=0.3):
+    import numpy as np
+
+    if len(t) == 0:
+        return np.full(len(q), np.nan)
+    i = np.clip(np.searchsorted(t, q), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(q), int)
+    if len(t) > 1:
+        i = np.where(np.abs(t[i - 1] - q) < np.abs(t[i] - q), i - 1, i)
+    out = v[i].astype(float)
+    out[np.abs(t[i] - q) > tol] = np.nan
+    return out
+
+
+def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: float, moving_m_s: float):
+    """Per term, ((v, w) of a track and its own person's watch, (v, w) of a track and another's).
+
+    Tracks of `people` only, watches worn by `people` only, both sides at the same station time
+    (the calibration knows the clocks; the matcher has to find them).
+    """
+    import numpy as np
+
+    from fusion.identity import VideoObs
+    from fusion.motion_terms import TERMS, track_motion, yaw_offsets_s
+    from gcs.lab.evals.fusion_pets import build_stream
+
+    samples: dict = {}
+    events, truth, person_watch = build_stream(sc, gt, tracks, seed, samples=samples)
+    hist: dict[str, list] = {}
+    T, F, P = [], [], []
+    for o in events:
+        if not isinstance(o, VideoObs) or o.en_m is None:
+            continue
+        h = hist.setdefault(o.track_id, [])
+        h.append((o.t_s, o.en_m[0], o.en_m[1]))
+        p = truth.get((o.t_s, o.track_id))
+        if p in people:
+            T.append(o.t_s)
+            F.append(track_motion(h, o.t_s, span_s, moving_m_s))
+            P.append(p)
+    T, F, P = np.array(T), np.array(F).reshape(-1, 3), np.array(P)
+    out = {k: ([[], []], [[], []]) for k in TERMS}
+    for q, wid in person_watch.items():
+        if wid is None or q not in people:
+            continue
+        s = {k: np.asarray(v, float) for k, v in samples[wid].items()}
+        acc_now = _nearest(s["t"], s["acc"], T - 0.5 * span_s)
+        with np.errstate(all="ignore"):
+            yaw = np.nanmean([_nearest(s["t"], s["yaw"], T + d) for d in yaw_offsets_s(span_s)], axis=0)
+        w = {"moving": acc_now, "turn": yaw,
+             "onset": acc_now - _nearest(s["t"], s["acc"], T - 1.5 * span_s)}
+        same = P == q
+        for k, col in zip(TERMS, range(3)):
+            for side, m in ((0, same), (1, ~same)):
+                out[k][side][0].append(F[m, col])
+                out[k][side][1].append(w[k][m])
+    return {k: tuple(tuple(np.concatenate(x) if x else np.zeros(0) for x in side) for side in v)
+            for k, v in out.items()}
+
+
+def learn(sc, gt, tracks, seeds, people, *, span_s=2.0, moving_m_s=0.4):
+    """MotionTerms counted on `people` over the synthesis `seeds` (weight 1; choose it after)."""
+    import numpy as np
+
+    from fusion.motion_terms import TERMS, MotionTerms, fit_table
+
+    acc = {k: ([[], []], [[], []]) for k in TERMS}
+    for seed in seeds:
+        f = pair_features(sc, gt, tracks, seed, people, span_s, moving_m_s)
+        for k in TERMS:
+            for side in (0, 1):
+                for c in (0, 1):
+                    acc[k][side][c].append(f[k][side][c])
+    tables = []
+    for k in TERMS:
+        same = tuple(np.concatenate(acc[k][0][c]) for c in (0, 1))
+        diff = tuple(np.concatenate(acc[k][1][c]) for c in (0, 1))
+        tables.append(fit_table(k, same, diff))
+    return MotionTerms(tuple(tables), span_s, moving_m_s)
+
+
+def separation(table, same, diff) -> tuple[float, float, float, int]:
+    """(AUC of one step's ratio, own watch against others; mean nats own; mean nats others; pairs used)."""
+    import numpy as np
+    from scipy.stats import mannwhitneyu
+
+    a = table(*same)[np.isfinite(same[0]) & np.isfinite(same[1])] / table.weight
+    b = table(*diff)[np.isfinite(diff[0]) & np.isfinite(diff[1])] / table.weight
+    if len(a) == 0 or len(b) == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    auc = mannwhitneyu(a, b).statistic / (len(a) * len(b))
+    return float(auc), float(a.mean()), float(b.mean()), len(a) + len(b)
+
+
+def score(tags, truth, person_watch, people) -> tuple[int, int, int, int]:
+    """(right, observations, watchless observations given a watch, watchless observations) over `people`."""
+    ok = n = bare_given = bare = 0
+    for t, tr, w, _ in tags:
+        p = truth[(t, tr)]
+        if p not in people:
+            continue
+        want = person_watch.get(p)
+        n += 1
+        ok += w == want
+        if want is None:
+            bare += 1
+            bare_given += w is not None
+    return ok, n, bare_given, bare
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from drivers.datasets import BENCHMARKS, cache_dir
+    from drivers.sim.scenario import SCENARIO_DIR
+    from fusion.identity import METHODS
+    from fusion.identity_sim import run_matcher
+    from fusion.motion_terms import TERMS
+    from gcs.lab.evals.fusion_pets import _load_mot, build_stream
+
+    sc = tomllib.loads((SCENARIO_DIR / f"{args.scenario}.toml").read_text())
+    if args.compass_offset_deg is not None:
+        sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
+    tracks_path = Path(args.tracks) if args.tracks else cache_dir("pets09") / f"tracks_{sc['video']['tracker']}.txt"
+    if not tracks_path.is_file():
+        print(f"gcs eval motion-terms: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)")
+        return 1
+    methods = [m for m in args.methods.split(",") if m]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or args.folds < 2:
+        print(f"gcs eval motion-terms: unknown method {bad} (valid: {', '.join(METHODS)})" if bad
+              else "gcs eval motion-terms: --folds must be >= 2")
+        return 2
+    gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
+    tracks = _load_mot(tracks_path)
+    train_seeds = [int(s) for s in args.train_seeds.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    if set(train_seeds) & set(seeds):
+        print("gcs eval motion-terms: --train-seeds and --seeds must differ (held-out synthesis)")
+        return 2
+    weights = [float(w) for w in args.weights.split(",")]
+    people = sorted({int(i) for i in gt[gt[:, 6] != 0][:, 1]})
+    folds = [set(people[f::args.folds]) for f in range(args.folds)]
+    print(f"PETS09-S2L1, tracks {tracks_path.name}: {len(people)} people in {args.folds} folds, "
+          f"tables counted on seeds {train_seeds}, measured on seeds {seeds}")
+    learned = []
+    for f, test in enumerate(folds):
+        train = set(people) - test
+        terms = learn(sc, gt, tracks, train_seeds, train, span_s=args.span_s)
+        best = None
+        for wgt in weights:  # chosen on the training people and seeds only
+            ok = n = 0
+            for seed in train_seeds:
+                events, truth, pw = build_stream(sc, gt, tracks, seed)
+                o, k, _, _ = score(run_matcher("pairwise", events, motion_terms=terms.only(TERMS, wgt)),
+                                   truth, pw, train)
+                ok, n = ok + o, n + k
+            print(f"  fold {f}: weight {wgt:.2f} on its training people {100 * ok / max(n, 1):.2f} %", flush=True)
+            if best is None or ok / max(n, 1) > best[0]:
+                best = (ok / max(n, 1), wgt)
+        learned.append((test, terms.only(TERMS, best[1])))
+        print(f"  fold {f}: {len(test)} people held out, weight {best[1]:.2f}", flush=True)
+
+    print("\nEach term alone, one step's ratio (held-out people, evaluation seeds):")
+    print(f"{'term':>8s} {'AUC':>6s} {'own nats':>9s} {'other nats':>11s} {'pairs':>8s}")
+    for k in TERMS:
+        aucs, mo, md, npairs = [], [], [], 0
+        for test, terms in learned:
+            for seed in seeds:
+                feats = pair_features(sc, gt, tracks, seed, test, terms.span_s, terms.moving_m_s)
+                auc, a, b, n = separation(terms.table(k), *feats[k])
+                if n:
+                    aucs.append(auc * n), mo.append(a * n), md.append(b * n)
+                    npairs += n
+        print(f"{k:>8s} {sum(aucs) / max(npairs, 1):6.3f} {sum(mo) / max(npairs, 1):9.3f} "
+              f"{sum(md) / max(npairs, 1):11.3f} {npairs:8d}", flush=True)
+
+    variants = [("pairwise+" + k, {k}) for k in TERMS] + [("pairwise+all", set(TERMS))]
+    cols = methods + [v[0] for v in variants]
+    print("\nMOTA % over the people's observations (watchless given a watch, % of theirs):")
+    print(f"{'seed':>4s} " + " ".join(f"{c:>20s}" for c in cols))
+    total = {c: [0, 0, 0, 0] for c in cols}
+    for seed in seeds:
+        events, truth, pw = build_stream(sc, gt, tracks, seed)
+        row = {}
+        for m in methods:
+            row[m] = score(run_matcher(m, events), truth, pw, set(people))
+        for name, keep in variants:
+            parts = [score(run_matcher("pairwise", events, motion_terms=terms.only(keep)), truth, pw, test)
+                     for test, terms in learned]
+            row[name] = tuple(sum(x) for x in zip(*parts))
+        cells = []
+        for c in cols:
+            total[c] = [a + b for a, b in zip(total[c], row[c])]
+            ok, n, bg, b = row[c]
+            cells.append(f"{100 * ok / max(n, 1):7.2f} ({100 * bg / max(b, 1):4.1f} %)".rjust(20))
+        print(f"{seed:4d} " + " ".join(cells), flush=True)
+    cells = []
+    for c in cols:
+        ok, n, bg, b = total[c]
+        cells.append(f"{100 * ok / max(n, 1):7.2f} ({100 * bg / max(b, 1):4.1f} %)".rjust(20))
+    print(f"{'all':>4s} " + " ".join(cells))
+    if args.save:
+        terms = learn(sc, gt, tracks, train_seeds, set(people), span_s=args.span_s)
+        w = sorted(t.weight for _, t in learned for t in t.tables)
+        terms.only(TERMS, w[len(w) // 2]).save(args.save)
+        print(f"tables learned on all {len(people)} people (seeds {train_seeds}) -> {args.save}: "
+              "no figure above comes from them")
+    return 0
