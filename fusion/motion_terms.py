@@ -116,10 +116,9 @@ class LRTable:
     def __call__(self, v: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Tempered log ratios of feature pairs (broadcast); 0 where either side is NaN."""
         v, w = np.broadcast_arrays(np.asarray(v, float), np.asarray(w, float))
-        out = self.weight * self.log_lr[np.searchsorted(self.v_edges, np.nan_to_num(v)),
-                                        np.searchsorted(self.w_edges, np.nan_to_num(w))]
-        out[~(np.isfinite(v) & np.isfinite(w))] = 0.0
-        return out
+        cell = self.log_lr[np.searchsorted(self.v_edges, np.nan_to_num(v)),
+                           np.searchsorted(self.w_edges, np.nan_to_num(w))]
+        return np.where(np.isfinite(v) & np.isfinite(w), self.weight * cell, 0.0)
 
     def to_json(self) -> dict:
         return {"name": self.name, "v_edges": list(self.v_edges), "w_edges": list(self.w_edges),
@@ -243,8 +242,8 @@ class MotionEvidence:
                 out += t(feats[:, :1], acc_now)
             elif t.name == "turn":
                 yaw = np.stack([at(self._yaw, d) for d in yaw_offsets_s(sp)])
-                with np.errstate(all="ignore"):
-                    mean = np.nanmean(yaw, axis=0) if len(yaw) > 1 else yaw[0]
+                seen = np.isfinite(yaw).sum(axis=0)
+                mean = np.where(seen > 0, np.nansum(yaw, axis=0) / np.maximum(seen, 1), np.nan)
                 out += t(feats[:, 1:2], mean)
             else:
                 out += t(feats[:, 2:3], acc_now - at(self._acc, -1.5 * sp))

@@ -80,8 +80,9 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
             continue
         s = {k: np.asarray(v, float) for k, v in samples[wid].items()}
         acc_now = _nearest(s["t"], s["acc"], T - 0.5 * span_s)
-        with np.errstate(all="ignore"):
-            yaw = np.nanmean([_nearest(s["t"], s["yaw"], T + d) for d in yaw_offsets_s(span_s)], axis=0)
+        yaw = np.array([_nearest(s["t"], s["yaw"], T + d) for d in yaw_offsets_s(span_s)])
+        seen = np.isfinite(yaw).sum(axis=0)
+        yaw = np.where(seen > 0, np.nansum(yaw, axis=0) / np.maximum(seen, 1), np.nan)
         w = {"moving": acc_now, "turn": yaw,
              "onset": acc_now - _nearest(s["t"], s["acc"], T - 1.5 * span_s)}
         same = P == q
