@@ -9,6 +9,9 @@ A watch does not know where it points (a wrist sits at any angle), but three thi
   rate plus arm swing, whatever the watch's orientation and compass error.
 - `onset`: starts and stops. Track: speed now minus speed one span earlier. Watch: the same
   difference of acceleration energy.
+- `heading`: the watch's compass against the track's direction of travel (their wrapped difference):
+  what a chest-worn device gives; on a wrist the difference is anything, and a table learned there
+  says so by staying near 0 nats. Given, it replaces aerotag's von Mises guess.
 
 Each term is a table of log p(v, w | one person) / p(v, w | two people) over binned (track, watch)
 feature pairs (`fit_table`), counted on tracks paired with their own person's watch and with other
@@ -30,13 +33,19 @@ from pathlib import Path
 
 import numpy as np
 
-TERMS = ("moving", "turn", "onset")
+TERMS = ("moving", "turn", "onset", "heading")
 # bin edges (interior), chosen once from the quantities' physical ranges, not from any fold
 EDGES: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "moving": ((0.15, 0.3, 0.5, 0.8, 1.2, 1.8), (0.3, 0.6, 1.0, 1.4, 1.8, 2.4)),
     "turn": ((-60.0, -30.0, -15.0, -6.0, 6.0, 15.0, 30.0, 60.0), (-60.0, -30.0, -15.0, -6.0, 6.0, 15.0, 30.0, 60.0)),
     "onset": ((-0.6, -0.3, -0.1, 0.1, 0.3, 0.6), (-0.9, -0.4, -0.15, 0.15, 0.4, 0.9)),
+    "heading": ((-150.0, -100.0, -60.0, -35.0, -20.0, -10.0, 10.0, 20.0, 35.0, 60.0, 100.0, 150.0), ()),
 }
+
+
+def heading_diff(watch_deg, track_deg):
+    """Compass minus direction of travel, wrapped to [-180, 180): the `heading` term's feature."""
+    return (np.asarray(watch_deg, float) - np.asarray(track_deg, float) + 180.0) % 360.0 - 180.0
 
 
 def imu_yaw_rate(acc_m_s2: np.ndarray, gyro_rad_s: np.ndarray) -> float:
@@ -72,16 +81,18 @@ def _first(x):
 
 
 def track_motion(history: list[tuple[float, float, float]], t_s: float, span_s: float,
-                 moving_m_s: float) -> tuple[float, float, float]:
-    """(speed m/s, turn rate deg/s, speed change m/s) of a ground track at t, from its (t, e, n) history.
+                 moving_m_s: float) -> tuple[float, float, float, float]:
+    """(speed m/s, turn rate deg/s, speed change m/s, direction deg) of a ground track at t, from its
+    (t, e, n) history.
 
     Speed over [t - span, t]; the turn is the change of direction of travel from [t - 2 span, t - span]
     to [t - span, t] over one span (NaN unless both spans move faster than `moving_m_s`); the speed
-    change compares the same two spans. NaN where the history does not reach.
+    change compares the same two spans; the direction of travel is the last span's (NaN unless it
+    moves). NaN where the history does not reach.
     """
     i = bisect.bisect_right(history, t_s + 1e-9, key=_first) - 1
     if i < 1 or abs(history[i][0] - t_s) > 0.6:
-        return math.nan, math.nan, math.nan
+        return math.nan, math.nan, math.nan, math.nan
     j = bisect.bisect_left(history, t_s - span_s - 1e-9, key=_first)
     k = bisect.bisect_left(history, t_s - 2 * span_s - 1e-9, key=_first)
     nan = math.nan
@@ -98,7 +109,7 @@ def track_motion(history: list[tuple[float, float, float]], t_s: float, span_s: 
     turn = nan
     if speed > moving_m_s and speed0 > moving_m_s:
         turn = ((head - head0 + 180.0) % 360.0 - 180.0) / span_s
-    return speed, turn, speed - speed0
+    return speed, turn, speed - speed0, head if speed > moving_m_s else nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +236,7 @@ class MotionEvidence:
         if not self.terms.tables or nw == 0:
             return out
         sp = self.terms.span_s
-        feats = np.array([track_motion(h, t_s, sp, self.terms.moving_m_s) for h in histories]).reshape(a, 3)
+        feats = np.array([track_motion(h, t_s, sp, self.terms.moving_m_s) for h in histories]).reshape(a, 4)
         for s in (self._acc, self._yaw):
             s.offset[:len(store.offset)] = store.offset
             s.horizon = store.horizon
@@ -245,6 +256,8 @@ class MotionEvidence:
                 seen = np.isfinite(yaw).sum(axis=0)
                 mean = np.where(seen > 0, np.nansum(yaw, axis=0) / np.maximum(seen, 1), np.nan)
                 out += t(feats[:, 1:2], mean)
-            else:
+            elif t.name == "onset":
                 out += t(feats[:, 2:3], acc_now - at(self._acc, -1.5 * sp))
+            else:
+                out += t(heading_diff(at(store, -0.5 * sp), feats[:, 3:4]), 0.0)
         return out

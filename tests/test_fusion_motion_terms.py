@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fusion.identity import VideoObs, WatchObs, make_matcher
-from fusion.motion_terms import (LRTable, MotionTerms, fit_table, imu_yaw_rate, track_motion)
+from fusion.motion_terms import LRTable, MotionTerms, fit_table, heading_diff, imu_yaw_rate, track_motion
 
 
 def _rotation(rng) -> np.ndarray:
@@ -50,15 +50,22 @@ def _walk(rate_deg_s, speed=1.2, seconds=12.0, fps=7.0, stop_at=None):
 
 def test_track_motion_reads_speed_turn_and_stops_off_the_ground_track():
     t_end = _walk(0.0)[-1][0]
-    speed, turn, dspeed = track_motion(_walk(0.0), t_end, 2.0, 0.4)
+    speed, turn, dspeed, head = track_motion(_walk(0.0), t_end, 2.0, 0.4)
     assert speed == pytest.approx(1.2, rel=0.05) and turn == pytest.approx(0.0, abs=0.5)
+    assert head == pytest.approx(0.0, abs=0.5)  # due north
     assert dspeed == pytest.approx(0.0, abs=0.05)
-    _, turn, _ = track_motion(_walk(-20.0), t_end, 2.0, 0.4)  # a left turn, counter-clockwise
+    _, turn, _, _ = track_motion(_walk(-20.0), t_end, 2.0, 0.4)  # a left turn, counter-clockwise
     assert turn == pytest.approx(-20.0, abs=2.0)
-    speed, turn, dspeed = track_motion(_walk(0.0, stop_at=t_end - 1.5), t_end, 2.0, 0.4)
-    assert speed < 0.6 and dspeed < -0.6 and math.isnan(turn)  # stopping: no direction to turn
+    speed, turn, dspeed, head = track_motion(_walk(0.0, stop_at=t_end - 1.5), t_end, 2.0, 0.4)
+    assert speed < 0.6 and dspeed < -0.6 and math.isnan(turn) and math.isnan(head)  # stopping: no direction
     assert all(math.isnan(x) for x in track_motion(_walk(0.0)[:3], 0.3, 2.0, 0.4))  # too short a history
     assert all(math.isnan(x) for x in track_motion(_walk(0.0), t_end + 5.0, 2.0, 0.4))  # track not seen then
+
+
+def test_heading_difference_wraps():
+    assert heading_diff(350.0, 10.0) == pytest.approx(-20.0)
+    assert heading_diff(10.0, 350.0) == pytest.approx(20.0)
+    assert heading_diff(180.0, 0.0) == pytest.approx(-180.0)
 
 
 def _turn_table(rng) -> LRTable:

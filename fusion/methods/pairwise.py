@@ -76,6 +76,8 @@ class PairwiseMatcher(AeroTagMatcher):
         # they replace the stop/start table above, whose error rate is a guess
         self._mterms = None if motion_terms is None else MotionEvidence(
             motion_terms if isinstance(motion_terms, MotionTerms) else MotionTerms.load(motion_terms), _WatchStore)
+        if self._mterms is not None and self._mterms.terms.table("heading") is not None:
+            self.heading_weight = 0.0
 
     # ------------------------------------------------------------ input
     def _on_new_watch(self, watch_id: str) -> None:

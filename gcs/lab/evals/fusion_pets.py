@@ -65,7 +65,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
     """Events for run_matcher, truth (t, track) -> gt person or None, person -> watch or None.
 
     With `samples` (a dict), each watch's samples are also put there as station-time arrays
-    (watch id -> {"t", "acc", "yaw"}): what a calibration pairs with the tracks.
+    (watch id -> {"t", "acc", "yaw", "head"}): what a calibration pairs with the tracks.
     """
     import cv2
     import numpy as np
@@ -98,7 +98,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
         bias = rng_yaw.uniform(-1, 1) * ws.get("yaw_bias_deg_s", 0.0)
         # a wrist watch's axis points anywhere: its compass is the direction of travel plus a constant
         compass_off = rng_yaw.uniform(-1, 1) * ws.get("compass_offset_deg", 0.0)
-        keep = samples.setdefault(watch_id, {"t": [], "acc": [], "yaw": []}) if samples is not None else None
+        keep = samples.setdefault(watch_id, {"t": [], "acc": [], "yaw": [], "head": []}) if samples is not None else None
         heading = 0.0
         for k, t in enumerate(t_grid):
             j = max(0, k - int(ws["rate_hz"]))
@@ -123,6 +123,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
                 keep["t"].append(t_station)
                 keep["acc"].append(float(acc))
                 keep["yaw"].append(yaw)
+                keep["head"].append(float(hd))
 
     trajs = {}
     for p in people:

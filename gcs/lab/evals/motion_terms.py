@@ -56,7 +56,7 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
     import numpy as np
 
     from fusion.identity import VideoObs
-    from fusion.motion_terms import TERMS, track_motion, yaw_offsets_s
+    from fusion.motion_terms import TERMS, heading_diff, track_motion, yaw_offsets_s
     from gcs.lab.evals.fusion_pets import build_stream
 
     samples: dict = {}
@@ -73,7 +73,7 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
             T.append(o.t_s)
             F.append(track_motion(h, o.t_s, span_s, moving_m_s))
             P.append(p)
-    T, F, P = np.array(T), np.array(F).reshape(-1, 3), np.array(P)
+    T, F, P = np.array(T), np.array(F).reshape(-1, 4), np.array(P)
     out = {k: ([[], []], [[], []]) for k in TERMS}
     for q, wid in person_watch.items():
         if wid is None or q not in people:
@@ -84,11 +84,15 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
         seen = np.isfinite(yaw).sum(axis=0)
         yaw = np.where(seen > 0, np.nansum(yaw, axis=0) / np.maximum(seen, 1), np.nan)
         w = {"moving": acc_now, "turn": yaw,
-             "onset": acc_now - _nearest(s["t"], s["acc"], T - 1.5 * span_s)}
+             "onset": acc_now - _nearest(s["t"], s["acc"], T - 1.5 * span_s),
+             "heading": np.zeros(len(T))}
+        # the compass's nearest sample, its difference with the track's direction as the track feature
+        dh = heading_diff(_nearest(s["t"], s["head"], T - 0.5 * span_s), F[:, 3])
         same = P == q
-        for k, col in zip(TERMS, range(3)):
+        for k, col in zip(TERMS, range(4)):
+            v = dh if k == "heading" else F[:, col]
             for side, m in ((0, same), (1, ~same)):
-                out[k][side][0].append(F[m, col])
+                out[k][side][0].append(v[m])
                 out[k][side][1].append(w[k][m])
     return {k: tuple(tuple(np.concatenate(x) if x else np.zeros(0) for x in side) for side in v)
             for k, v in out.items()}
