@@ -52,7 +52,8 @@ class FusionEngine:
         check_posture(est.posture, est.probs)
         if est.src == "watch":
             self.matcher.add_watch(WatchObs(est.t_s, est.subject_id, est.posture, est.probs,
-                                            est.acc_lin_m_s2, est.heading_deg, est.arrival_s))
+                                            est.acc_lin_m_s2, est.heading_deg, est.arrival_s,
+                                            yaw_rate_deg_s=est.yaw_rate_deg_s))
             return []
         key = step_key(est)
         t = key[1]

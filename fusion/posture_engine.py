@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fusion.motion import imu_motion
+from fusion.motion_terms import imu_yaw_rate
 from fusion.posture import UNKNOWN, PostureSmoother
 from fusion.types import CameraPose, Frame, ImuBatch, PostureEstimate, TrackSnapshot
 from fusion.watch_posture import WINDOW_SAMPLES, resample
@@ -139,7 +140,11 @@ class PostureEngine:
         buf.gyro.append(np.asarray(batch.gyro_rad_s, np.float32))
         try:
             lin, heading = imu_motion(batch.acc_m_s2, batch.mag_ut)
-            buf.motion.append((batch.t_watch_s + 0.5 * (batch.n - 1) / batch.rate_hz, lin, heading))
+            try:
+                yaw = imu_yaw_rate(batch.acc_m_s2, batch.gyro_rad_s)
+            except ValueError:  # no gravity to turn about (a free fall), or a bad gyro: no turn rate
+                yaw = None
+            buf.motion.append((batch.t_watch_s + 0.5 * (batch.n - 1) / batch.rate_hz, lin, heading, yaw))
         except ValueError:
             self.imu_errors += 1
         if batch.arrival_s > 0:  # watch clock minus station clock, less the link latency
@@ -189,7 +194,7 @@ class PostureEngine:
         clock = self._watch_clock.get(wid)
         return PostureEstimate(t, "watch", wid, posture, probs, acc_lin_m_s2=m[1] if m else None,
                                heading_deg=m[2] if m else None, arrival_s=t - _median(clock) if clock else None,
-                               emission=self.emissions)
+                               emission=self.emissions, yaw_rate_deg_s=m[3] if m else None)
 
     # -------------------------------------------------------------- windows
     def _camera_stable(self, t0: float, t1: float) -> bool:

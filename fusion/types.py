@@ -211,6 +211,7 @@ class PostureEstimate:
     heading_deg: float | None = None
     arrival_s: float | None = None
     emission: int = 0  # the posture engine's emission number: its video estimates make one fusion step
+    yaw_rate_deg_s: float | None = None  # watch: the gyro's turn rate about gravity (fusion.motion_terms)
 
 
 @dataclass(frozen=True, slots=True)

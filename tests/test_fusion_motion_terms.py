@@ -154,3 +154,23 @@ def test_pairwise_loads_terms_from_a_file_and_refuses_a_bad_yaw_rate(tmp_path):
     path.write_text("{}")
     with pytest.raises((ValueError, KeyError)):
         make_matcher("pairwise", motion_terms=str(path))
+
+
+def test_the_station_s_posture_engine_reports_a_turning_wrist_s_yaw_rate():
+    from fusion.types import ImuBatch
+    from gcs.stages.posture import load_engine
+
+    rng = np.random.default_rng(5)
+    r = _rotation(rng)
+    rate, per = 50.0, 25
+    engine = load_engine({})
+    said = []
+    for k in range(16):  # 8 s turning clockwise at 30 deg/s, the watch tilted anyhow
+        n = per
+        acc = np.tile(r.T @ np.array([0.0, 0.0, 9.81]), (n, 1)) + rng.normal(0, 0.2, (n, 3))
+        gyro = np.tile(r.T @ np.array([0.0, 0.0, -math.radians(30.0)]), (n, 1))
+        engine.add_imu(ImuBatch("w01", k, k * per / rate, rate, acc.astype(np.float32), gyro.astype(np.float32)))
+        if k % 2:
+            said += [e.yaw_rate_deg_s for e in engine.estimate() if e.src == "watch"]
+    assert said and all(y == pytest.approx(30.0, abs=1.5) for y in said if y is not None)
+    assert sum(y is not None for y in said) >= len(said) // 2

@@ -7,8 +7,9 @@ and seeds, and then everything is measured on this fold's people with the evalua
 noise, clocks and who wears a watch all drawn anew). Each person is measured exactly once, by tables
 that never saw them. Reported: each term on its own (how well one step's ratio separates a track's
 own watch from the others: AUC, mean nats), then `pairwise` with each term alone and all together
-against every method, MOTA over the people's observations (false tracks left out: they belong to no
-fold), and the share of a watchless person's observations given a watch.
+against every method, MOTA over all video observations as `gcs eval fusion-pets` counts it (a track
+that follows nobody is scored from the first fold's run: no table ever saw it), and the share of a
+watchless person's observations given a watch.
 """
 from __future__ import annotations
 
@@ -28,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--folds", type=int, default=2)
     p.add_argument("--weights", default="0.1,0.25,0.5", help="temper weights tried on the training people")
     p.add_argument("--methods", default=BASELINES, help="methods run beside pairwise + motion terms")
+    p.add_argument("--variants", default="moving,turn,onset,heading,all",
+                   help="pairwise + which term (or 'all'), each a column")
+    p.add_argument("--weight-seeds", default=None, help="of the training seeds, those the weight is chosen on (default all)")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
     p.add_argument("--span-s", type=float, default=2.0, help="the track features' span")
@@ -132,11 +136,16 @@ def separation(table, same, diff) -> tuple[float, float, float, int]:
     return float(auc), float(a.mean()), float(b.mean()), len(a) + len(b)
 
 
-def score(tags, truth, person_watch, people) -> tuple[int, int, int, int]:
-    """(right, observations, watchless observations given a watch, watchless observations) over `people`."""
+def score(tags, truth, person_watch, people, false_tracks: bool = False) -> tuple[int, int, int, int]:
+    """(right, observations, watchless observations given a watch, watchless observations) over `people`
+    (and, with `false_tracks`, the tracks that follow nobody: right when *unknown*)."""
     ok = n = bare_given = bare = 0
     for t, tr, w, _ in tags:
         p = truth[(t, tr)]
+        if p is None and false_tracks:
+            n += 1
+            ok += w is None
+            continue
         if p not in people:
             continue
         want = person_watch.get(p)
@@ -179,6 +188,10 @@ def run(args: argparse.Namespace) -> int:
         print("gcs eval motion-terms: --train-seeds and --seeds must differ (held-out synthesis)")
         return 2
     weights = [float(w) for w in args.weights.split(",")]
+    weight_seeds = [int(s) for s in args.weight_seeds.split(",")] if args.weight_seeds else train_seeds
+    if not set(weight_seeds) <= set(train_seeds) or any(v not in TERMS + ("all",) for v in args.variants.split(",") if v):
+        print(f"gcs eval motion-terms: --weight-seeds must be training seeds; --variants from {', '.join(TERMS)}, all")
+        return 2
     people = sorted({int(i) for i in gt[gt[:, 6] != 0][:, 1]})
     folds = [set(people[f::args.folds]) for f in range(args.folds)]
     print(f"PETS09-S2L1, tracks {tracks_path.name}: {len(people)} people in {args.folds} folds, "
@@ -190,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         best = None
         for wgt in weights:  # chosen on the training people and seeds only
             ok = n = 0
-            for seed in train_seeds:
+            for seed in weight_seeds:
                 events, truth, pw = build_stream(sc, gt, tracks, seed)
                 o, k, _, _ = score(run_matcher("pairwise", events, motion_terms=terms.only(TERMS, wgt)),
                                    truth, pw, train)
@@ -215,19 +228,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"{k:>8s} {sum(aucs) / max(npairs, 1):6.3f} {sum(mo) / max(npairs, 1):9.3f} "
               f"{sum(md) / max(npairs, 1):11.3f} {npairs:8d}", flush=True)
 
-    variants = [("pairwise+" + k, {k}) for k in TERMS] + [("pairwise+all", set(TERMS))]
+    variants = [("pairwise+" + k, set(TERMS) if k == "all" else {k}) for k in args.variants.split(",") if k]
     cols = methods + [v[0] for v in variants]
-    print("\nMOTA % over the people's observations (watchless given a watch, % of theirs):")
+    print("\nMOTA % over all video observations, as `gcs eval fusion-pets` (watchless people given a watch, % of theirs):")
     print(f"{'seed':>4s} " + " ".join(f"{c:>20s}" for c in cols))
     total = {c: [0, 0, 0, 0] for c in cols}
     for seed in seeds:
         events, truth, pw = build_stream(sc, gt, tracks, seed)
         row = {}
         for m in methods:
-            row[m] = score(run_matcher(m, events), truth, pw, set(people))
+            row[m] = score(run_matcher(m, events), truth, pw, set(people), True)
         for name, keep in variants:
-            parts = [score(run_matcher("pairwise", events, motion_terms=terms.only(keep)), truth, pw, test)
-                     for test, terms in learned]
+            parts = [score(run_matcher("pairwise", events, motion_terms=terms.only(keep)), truth, pw, test, f == 0)
+                     for f, (test, terms) in enumerate(learned)]
             row[name] = tuple(sum(x) for x in zip(*parts))
         cells = []
         for c in cols:
