@@ -174,3 +174,19 @@ def test_the_station_s_posture_engine_reports_a_turning_wrist_s_yaw_rate():
             said += [e.yaw_rate_deg_s for e in engine.estimate() if e.src == "watch"]
     assert said and all(y == pytest.approx(30.0, abs=1.5) for y in said if y is not None)
     assert sum(y is not None for y in said) >= len(said) // 2
+
+
+def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
+    import argparse
+
+    from drivers.datasets import PETS_GT
+    from gcs.lab.evals import motion_terms
+
+    p = argparse.ArgumentParser()
+    motion_terms.add_arguments(p)
+    assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT), "--train-seeds", "1,9"])) == 2
+    assert "must differ" in capsys.readouterr().out
+    assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT), "--variants", "gait"])) == 2
+    assert "--variants from" in capsys.readouterr().out
+    assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
+    assert "no tracks" in capsys.readouterr().out
