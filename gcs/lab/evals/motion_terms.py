@@ -30,7 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default="0.1,0.25,0.5", help="temper weights tried on the training people")
     p.add_argument("--methods", default=BASELINES, help="methods run beside pairwise + motion terms")
     p.add_argument("--variants", default="moving,turn,onset,heading,all",
-                   help="pairwise + which term (or 'all'), each a column")
+                   help="pairwise + which terms, each a column: names joined by '+', 'all', and 'nocompass' "
+                        "(the compass ignored: a heading table at weight 0 replaces aerotag's)")
     p.add_argument("--weight-seeds", default=None, help="of the training seeds, those the weight is chosen on (default all)")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
@@ -157,6 +158,15 @@ def score(tags, truth, person_watch, people, false_tracks: bool = False) -> tupl
     return ok, n, bare_given, bare
 
 
+def _variant(terms, keep: set[str]):
+    from fusion.motion_terms import MotionTerms
+
+    chosen = terms.only(keep - {"nocompass"})
+    if "nocompass" in keep and chosen.table("heading") is None:
+        chosen = MotionTerms(chosen.tables + terms.only({"heading"}, 0.0).tables, terms.span_s, terms.moving_m_s)
+    return chosen
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -189,8 +199,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     weights = [float(w) for w in args.weights.split(",")]
     weight_seeds = [int(s) for s in args.weight_seeds.split(",")] if args.weight_seeds else train_seeds
-    if not set(weight_seeds) <= set(train_seeds) or any(v not in TERMS + ("all",) for v in args.variants.split(",") if v):
-        print(f"gcs eval motion-terms: --weight-seeds must be training seeds; --variants from {', '.join(TERMS)}, all")
+    names = {k for v in args.variants.split(",") for k in v.split("+") if k}
+    if not set(weight_seeds) <= set(train_seeds) or not names <= set(TERMS) | {"all", "nocompass"}:
+        print(f"gcs eval motion-terms: --weight-seeds must be training seeds; --variants from {', '.join(TERMS)}, "
+              "all, nocompass")
         return 2
     people = sorted({int(i) for i in gt[gt[:, 6] != 0][:, 1]})
     folds = [set(people[f::args.folds]) for f in range(args.folds)]
@@ -228,7 +240,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"{k:>8s} {sum(aucs) / max(npairs, 1):6.3f} {sum(mo) / max(npairs, 1):9.3f} "
               f"{sum(md) / max(npairs, 1):11.3f} {npairs:8d}", flush=True)
 
-    variants = [("pairwise+" + k, set(TERMS) if k == "all" else {k}) for k in args.variants.split(",") if k]
+    # all the terms together: the summed ratio of the pairs where every term has both sides
+    aucs, npairs = [], 0
+    for test, terms in learned:
+        for seed in seeds:
+            feats = pair_features(sc, gt, tracks, seed, test, terms.span_s, terms.moving_m_s)
+            tot = [sum(terms.table(k)(*feats[k][side]) / terms.table(k).weight for k in TERMS) for side in (0, 1)]
+            ok = [np.logical_and.reduce([np.isfinite(feats[k][side][0]) & np.isfinite(feats[k][side][1])
+                                         for k in TERMS]) for side in (0, 1)]
+            a, b = tot[0][ok[0]], tot[1][ok[1]]
+            if len(a) and len(b):
+                from scipy.stats import mannwhitneyu
+
+                aucs.append(mannwhitneyu(a, b).statistic / (len(a) * len(b)) * (len(a) + len(b)))
+                npairs += len(a) + len(b)
+    print(f"{'all':>8s} {sum(aucs) / max(npairs, 1):6.3f} {'':>9s} {'':>11s} {npairs:8d}  (pairs with every term)")
+
+    variants = [("pairwise+" + v, set(TERMS) if v == "all" else set(v.split("+"))) for v in args.variants.split(",") if v]
     cols = methods + [v[0] for v in variants]
     print("\nMOTA % over all video observations, as `gcs eval fusion-pets` (watchless people given a watch, % of theirs):")
     print(f"{'seed':>4s} " + " ".join(f"{c:>20s}" for c in cols))
@@ -239,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
         for m in methods:
             row[m] = score(run_matcher(m, events), truth, pw, set(people), True)
         for name, keep in variants:
-            parts = [score(run_matcher("pairwise", events, motion_terms=terms.only(keep)), truth, pw, test, f == 0)
+            parts = [score(run_matcher("pairwise", events, motion_terms=_variant(terms, keep)), truth, pw, test, f == 0)
                      for f, (test, terms) in enumerate(learned)]
             row[name] = tuple(sum(x) for x in zip(*parts))
         cells = []
