@@ -240,21 +240,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"{k:>8s} {sum(aucs) / max(npairs, 1):6.3f} {sum(mo) / max(npairs, 1):9.3f} "
               f"{sum(md) / max(npairs, 1):11.3f} {npairs:8d}", flush=True)
 
-    # all the terms together: the summed ratio of the pairs where every term has both sides
-    aucs, npairs = [], 0
+    # terms together: the summed ratio, a term a pair lacks (standing: no turn, no direction) adding 0
+    from scipy.stats import mannwhitneyu
+
+    combos = {"moving+turn": ("moving", "turn"), "moving+turn+onset": ("moving", "turn", "onset"), "all": TERMS}
+    tot = {c: ([], []) for c in combos}
     for test, terms in learned:
         for seed in seeds:
             feats = pair_features(sc, gt, tracks, seed, test, terms.span_s, terms.moving_m_s)
-            tot = [sum(terms.table(k)(*feats[k][side]) / terms.table(k).weight for k in TERMS) for side in (0, 1)]
-            ok = [np.logical_and.reduce([np.isfinite(feats[k][side][0]) & np.isfinite(feats[k][side][1])
-                                         for k in TERMS]) for side in (0, 1)]
-            a, b = tot[0][ok[0]], tot[1][ok[1]]
-            if len(a) and len(b):
-                from scipy.stats import mannwhitneyu
-
-                aucs.append(mannwhitneyu(a, b).statistic / (len(a) * len(b)) * (len(a) + len(b)))
-                npairs += len(a) + len(b)
-    print(f"{'all':>8s} {sum(aucs) / max(npairs, 1):6.3f} {'':>9s} {'':>11s} {npairs:8d}  (pairs with every term)")
+            for c, ks in combos.items():
+                for side in (0, 1):
+                    tot[c][side].append(sum(terms.table(k)(*feats[k][side]) / terms.table(k).weight for k in ks))
+    for c in combos:
+        a, b = np.concatenate(tot[c][0]), np.concatenate(tot[c][1])
+        print(f"{c:>8s} {mannwhitneyu(a, b).statistic / (len(a) * len(b)):6.3f} {a.mean():9.3f} {b.mean():11.3f} "
+              f"{len(a) + len(b):8d}", flush=True)
 
     variants = [("pairwise+" + v, set(TERMS) if v == "all" else set(v.split("+"))) for v in args.variants.split(",") if v]
     cols = methods + [v[0] for v in variants]
