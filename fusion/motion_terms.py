@@ -214,7 +214,6 @@ class MotionEvidence:
     def __init__(self, terms: MotionTerms, store_cls) -> None:
         self.terms = terms
         self._acc, self._yaw = store_cls(), store_cls()
-        self._np = None
 
     def add_watch(self) -> None:
         self._acc.add_watch()

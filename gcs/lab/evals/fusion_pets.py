@@ -46,7 +46,7 @@ def _iou(a, b):
     return iou_matrix(xywh_to_xyxy(a), xywh_to_xyxy(b))
 
 
-def _turn_rate(t, e, n, walk_m_s: float) -> "np.ndarray":
+def _turn_rate(t, e, n, walk_m_s: float):
     """The walker's turn rate (deg/s, clockwise) along a trajectory: 0 where it stands."""
     import numpy as np
     from scipy.ndimage import gaussian_filter1d
