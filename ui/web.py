@@ -32,6 +32,7 @@ from fusion.geodesy import enu_to_geo
 from fusion.types import Alert, Frame, GeoPoint, Intent, VehicleState
 from ui import panels
 from ui.controls import Controls
+from ui.gamepad import GamepadLine, StickLink
 from ui.model import PersonRow
 from ui.vehicle_panel import VehiclePanel
 from ui.roles import ControlLease, Presence, Role, check_exposure, token_matches
@@ -163,6 +164,7 @@ class WebView:
         self.hud_model = HudModel()
         self.hud_values = self.hud_model.update(VehicleState(), 0.0)
         self._front: TlsFront | None = None
+        self.sticks: StickLink | None = None  # the pilot pages' gamepads (ui/gamepad.py)
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
 
@@ -200,12 +202,17 @@ class WebView:
                 server.stop()
                 self.server = None
                 raise
+        if self.role == "pilot":
+            self.sticks = StickLink(self.host, ssl_context=front_ctx).start()
         if self.requested_port and self.port != self.requested_port:
             log.warning("port %d was busy: the %s view is on %d", self.requested_port, self.role, self.port)
         log.info("%s view on %s%s", self.role, self.url, " (token required)" if self.needs_token else "")
         return self
 
     def stop(self) -> None:
+        if self.sticks is not None:
+            self.sticks.stop()
+            self.sticks = None
         if self._front is not None:
             self._front.stop()
             self._front = None
@@ -244,6 +251,8 @@ class WebView:
         with self._lock:
             page = self.pages.pop(client.client_id, None)
         log.info("%s page disconnected (client %d)", self.role, client.client_id)
+        if page is not None and page.gamepad is not None:
+            page.gamepad.close()
         if self.role == "pilot" and self.control.release(client.client_id):
             self.audit(logging.WARNING, "control: %s disconnected; control is free (not passed on to an open page: "
                           "the next pilot page to connect, or one that presses Take control, gets it)",
@@ -396,6 +405,7 @@ class Page:
                 self.take = gui.add_button("Take control", color="orange", visible=False,
                                            hint="command the drone from this page (the page in control becomes read-only)")
                 self.take.on_click(lambda _e: self._take_clicked())
+            self.gamepad = GamepadLine(view, self, gui, view.sticks) if pilot and view.sticks else None
             self.video = gui.add_image(np.zeros((36, 64, 3), np.uint8), label=None, format="jpeg")
             self.video._data = view.encoder.placeholder()
             self.hud_panel = gui.add_html("")  # ui/hud.py: attitude, vertical speed, home, time, GPS, RSSI, battery
