@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 MANUAL_MODES = frozenset({"POSCTL", "ALTCTL", "MANUAL"})
 
@@ -25,11 +26,14 @@ class Sticks:
     r: float = 0.0
     at_s: float = 0.0  # monotonic time of the last MANUAL_CONTROL
     count: int = 0
+    # the last arrivals (monotonic s): the rate a ground station sends at, for tests and benchmarks
+    arrivals: deque = field(default_factory=lambda: deque(maxlen=256))
 
     def update(self, m) -> None:
         self.x, self.y = max(-1.0, min(1.0, m.x / 1000.0)), max(-1.0, min(1.0, m.y / 1000.0))
         self.z, self.r = max(0.0, min(1.0, m.z / 1000.0)), max(-1.0, min(1.0, m.r / 1000.0))
         self.at_s = time.monotonic()
+        self.arrivals.append(self.at_s)
         self.count += 1
 
     def fresh(self, loss_s: float) -> bool:
