@@ -104,6 +104,7 @@ class WebSection(_Section):
     tls_cert: str = ""
     tls_key: str = ""
     supervisor_port: Annotated[int, Meta(ge=-1, le=65535)] = -1  # -1: no supervisor view
+    gamepad_port: Annotated[int, Meta(ge=0, le=65535)] = 0  # the pilot pages' stick link; 0: any free port
     rate_hz: Hz = 20.0
     jpeg_quality: Quality = 75
     video_width_px: Annotated[int, Meta(ge=16)] = 800

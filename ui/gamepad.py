@@ -75,7 +75,12 @@ class StickLink:
 
     def start(self) -> "StickLink":
         self._thread.start()
-        asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
+        try:
+            asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
+        except OSError as e:
+            self.stop()
+            raise OSError(e.errno, f"the gamepad's stick link cannot listen on {self.host}:{self.requested_port} "
+                          f"(web.gamepad_port): {e.strerror or e}") from None
         log.info("stick link on %s://%s:%d", self.scheme, self.host, self.port)
         return self
 

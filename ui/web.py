@@ -136,7 +136,8 @@ class WebView:
                  encoder: FrameEncoder | None = None, title: str = "AeroTag",
                  scene_hz: float = 1.0, control: ControlLease | None = None,
                  tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None,
-                 map_layer: MapLayer | None = None, plans_dir: str | Path = "missions/plans") -> None:
+                 map_layer: MapLayer | None = None, plans_dir: str | Path = "missions/plans",
+                 gamepad_port: int = 0) -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -165,6 +166,7 @@ class WebView:
         self.hud_values = self.hud_model.update(VehicleState(), 0.0)
         self._front: TlsFront | None = None
         self.sticks: StickLink | None = None  # the pilot pages' gamepads (ui/gamepad.py)
+        self.gamepad_port = gamepad_port
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
 
@@ -203,7 +205,11 @@ class WebView:
                 self.server = None
                 raise
         if self.role == "pilot":
-            self.sticks = StickLink(self.host, ssl_context=front_ctx).start()
+            try:
+                self.sticks = StickLink(self.host, ssl_context=front_ctx, port=self.gamepad_port).start()
+            except BaseException:
+                self.stop()
+                raise
         if self.requested_port and self.port != self.requested_port:
             log.warning("port %d was busy: the %s view is on %d", self.requested_port, self.role, self.port)
         log.info("%s view on %s%s", self.role, self.url, " (token required)" if self.needs_token else "")
