@@ -47,6 +47,8 @@ log = logging.getLogger("ui.gamepad")
 
 SCRIPT = Path(__file__).with_name("gamepad.js")
 REFUSAL_REPEAT_S = 5.0
+HELP = ("Mode 2: left stick throttle and yaw, right stick pitch and roll; the first sticks switch to "
+        "position control. Release the sticks or leave the page and the vehicle holds.")
 MAX_MESSAGE_BYTES = 1024  # a stick message is ~80 bytes
 
 OnMessage = Callable[[dict], "dict | None"]
@@ -192,7 +194,8 @@ class GamepadLine:
                   "c.script=c.script.replace('HOST',h);window.__aerotagGamepad=c;var s=document.createElement"
                   "('script');s.src=c.script;document.head.appendChild(s);}")
         self.html = gui.add_html(
-            "<div data-aerotag='gamepad' data-state='loading' style='font-size:12px'>"
+            "<div data-aerotag='gamepad' data-state='loading' style='font-size:12px;padding:0 6px' "
+            f"title='{HELP}'>"
             "<span data-aerotag='gamepad-text'>Gamepad: starting</span>"
             f"<img alt='' src='data:,' style='display:none' onerror=\"{loader}\"></div>")
 
