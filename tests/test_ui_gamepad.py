@@ -57,7 +57,7 @@ def reply(ws) -> dict:
 STICKS = {"t": "sticks", "x": 0.5, "y": -0.25, "z": 0.75, "r": 0.0}
 
 
-def test_the_page_in_control_drives_and_stop_or_a_closed_connection_holds(views):
+def test_the_page_in_control_drives_and_stop_or_a_closed_connection_holds(views, caplog):
     pilot_view, _, intents = views
     page = RawViserClient(pilot_view.port)
     try:
@@ -80,6 +80,13 @@ def test_the_page_in_control_drives_and_stop_or_a_closed_connection_holds(views)
             assert reply(ws)["state"] == "flying"
         # the page's connection ended while its sticks were off centre: hold now, not in 0.5 s
         wait_until(lambda: intents[-1].name == "manual_stop", "manual_stop when the connection closed")
+        with sticks_link(pilot_view, key) as ws, caplog.at_level(logging.WARNING, logger="ui.control"):
+            ws.send(json.dumps(STICKS))
+            assert reply(ws)["state"] == "flying"
+            n = len(intents)
+            page.close()  # the browser went away while flying
+            wait_until(lambda: intents[-1].name == "manual_stop" and len(intents) > n, "manual_stop when the page left")
+        assert not [r for r in caplog.records if "REFUSED" in r.getMessage()]
     finally:
         page.close()
 

@@ -216,7 +216,14 @@ class GamepadLine:
             why = str(msg.get("why", "the page closed"))[:80]
             if self.driving:
                 self.driving = False
-                self.view.submit(self.page, Intent("manual_stop", {"why": why}, origin=self.origin))
+                stop = Intent("manual_stop", {"why": why}, origin=self.origin)
+                holder = self.view.control.holder
+                if kind == "closed" and (holder is None or holder.client_id == self.page.client.client_id):
+                    # the page that was flying has gone (and with it its place in the lease): its
+                    # sticks were the last word, and a stop only holds, so it goes without a decision
+                    self.view.emit(stop)
+                else:
+                    self.view.submit(self.page, stop)
             if kind == "closed":
                 self.state = ""  # a new connection from this page is told its state afresh
                 return None
