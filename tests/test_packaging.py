@@ -122,13 +122,15 @@ def test_benchmark_files_and_scenarios_are_package_data():
     import tomllib
 
     import missions
+    from ui import gamepad
 
     conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     data = conf["package-data"]
     assert "missions*" in conf["packages"]["find"]["include"]
     for path, pkg in ((datasets.PETS_GT, "drivers"), (datasets.PETS_DET, "drivers"),
                       (missions.SCENARIO_DIR / "demo.toml", "missions"), (missions.HERE / "demo_square.plan", "missions"),
-                      (missions.MAP_DIR / "demo_field.jpg", "missions"), (missions.MAP_DIR / "demo_field.jgw", "missions")):
+                      (missions.MAP_DIR / "demo_field.jpg", "missions"), (missions.MAP_DIR / "demo_field.jgw", "missions"),
+                      (gamepad.SCRIPT, "ui")):
         rel = path.relative_to(ROOT / pkg)
         assert any(rel.match(g) for g in data[pkg] + data["*"]), (path, data[pkg])
 
