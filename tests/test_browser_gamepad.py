@@ -77,7 +77,7 @@ def opened(ctx):
 
 
 def open_page(opened, ctx, url: str):
-    page = B.open_page(ctx, url)
+    page = B.open_page(ctx, url, timeout_ms=180_000)  # the first 3D render in software WebGL, under load
     opened.append(page)
     return page
 

@@ -93,12 +93,14 @@ def test_the_page_in_control_drives_and_stop_or_a_closed_connection_holds(views,
 
 def test_a_page_without_control_is_refused_and_audited_once(views, caplog):
     pilot_view, _, intents = views
-    holder, other = RawViserClient(pilot_view.port), RawViserClient(pilot_view.port)
+    holder = RawViserClient(pilot_view.port)
+    other = None
     try:
         assert key_of(holder)
+        wait_until(lambda: pilot_view.control.holder is not None, "the first page to hold control")
+        other = RawViserClient(pilot_view.port)
         key = key_of(other)
-        wait_until(lambda: len(pilot_view.pages) == 2 and pilot_view.control.holder is not None, "two pages")
-        assert not pilot_view.control.holds(max(pilot_view.pages))  # the later page
+        wait_until(lambda: len(pilot_view.pages) == 2, "two pages")
         with caplog.at_level(logging.WARNING, logger="ui.control"), sticks_link(pilot_view, key) as ws:
             ws.send(json.dumps(STICKS))
             r = reply(ws)
@@ -111,7 +113,8 @@ def test_a_page_without_control_is_refused_and_audited_once(views, caplog):
         assert len([r for r in caplog.records if "REFUSED manual_control" in r.getMessage()]) == 1
     finally:
         holder.close()
-        other.close()
+        if other is not None:
+            other.close()
 
 
 def test_supervisor_gets_no_key_and_a_foreign_key_opens_nothing(views):
