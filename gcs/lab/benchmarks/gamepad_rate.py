@@ -8,12 +8,12 @@ Goal: 20-50 Hz at the vehicle."""
 from __future__ import annotations
 
 import argparse
-import asyncio
 import copy
 import json
 import statistics
-import threading
 import time
+
+from gcs.lab.benchmarks._station import StationThread
 
 PAD_JS = """window.__sent = [];
 Object.defineProperty(navigator, 'getGamepads', {configurable: true, value: () => [{
@@ -47,7 +47,6 @@ def run(args: argparse.Namespace) -> int:
     from drivers.sim.vehicle import SimVehicle
     from gcs.bootstrap import bootstrap
     from gcs.lab.benchmarks import _browser as B
-    from ui import gamepad
 
     if not B.chromium_available():
         print("gamepad-rate: needs Debian chromium at /usr/bin/chromium (make sysdeps)")
@@ -56,81 +55,67 @@ def run(args: argparse.Namespace) -> int:
     cfg["web"]["port"] = cfg["web"]["supervisor_port"] = 0
     sim = SimVehicle("udpin://127.0.0.1:0").start()
     cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{sim.port}"
-    at_link: list[float] = []
-    holder: dict = {}
-
-    def station_main() -> None:
-        async def go():
-            station = bootstrap(cfg, sim=sim, web=True)
-            holder["station"], holder["loop"] = station, asyncio.get_running_loop()
-            await station.run(3600)
-
-        asyncio.run(go())
-
-    th = threading.Thread(target=station_main, name="station", daemon=True)
-    th.start()
     try:
-        deadline = time.monotonic() + 60
-        while "station" not in holder or holder["station"].ctx.web is None \
-                or not holder["station"].state.vehicle.connected:
-            if time.monotonic() > deadline or not th.is_alive():
-                print("gamepad-rate: the station did not start")
+        with StationThread(lambda: bootstrap(cfg, sim=sim, web=True), run_s=3600) as st:
+            if not st.wait(lambda s: s.ctx.web is not None and s.state.vehicle.connected):
+                print(f"gamepad-rate: the station did not start{f' ({st.error!r})' if st.error else ''}")
+                return 1
+            return _hold_forward(args, st.station.ctx.web["pilot"], sim)
+    finally:
+        sim.stop()
+
+
+def _hold_forward(args: argparse.Namespace, view, sim) -> int:
+    from gcs.lab.benchmarks import _browser as B
+    from ui import gamepad
+
+    at_link: list[float] = []
+    with B.browser(viewport=(1280, 900)) as ctx:
+        page = ctx.new_page()
+        page.set_default_timeout(90_000)
+        page.goto(view.url)
+        page.wait_for_selector("text=Select person", timeout=90_000)
+        B.take_control(page, timeout_ms=90_000)
+        if args.no_3d:
+            page.get_by_text("Live 3D map").click()
+        panel = next(iter(view.pages.values())).vehicle_panel
+        panel.send("arm")
+        panel.send("takeoff", altitude_m=5.0)
+        end = time.monotonic() + 60
+        while not (sim.u > 4.5 and sim.flight_mode == "HOLD"):
+            if time.monotonic() > end:
+                print("gamepad-rate: the vehicle did not take off")
                 return 1
             time.sleep(0.1)
-        view = holder["station"].ctx.web["pilot"]
+        # the stick link's side: every stick message the station took from the page
+        took = gamepad.GamepadLine._sticks
 
-        with B.browser(viewport=(1280, 900)) as ctx:
-            page = ctx.new_page()
-            page.set_default_timeout(90_000)
-            page.goto(view.url)
-            page.wait_for_selector("text=Select person", timeout=90_000)
-            B.take_control(page, timeout_ms=90_000)
-            if args.no_3d:
-                page.get_by_text("Live 3D map").click()
-            panel = next(iter(view.pages.values())).vehicle_panel
-            panel.send("arm")
-            panel.send("takeoff", altitude_m=5.0)
-            end = time.monotonic() + 60
-            while not (sim.u > 4.5 and sim.flight_mode == "HOLD"):
-                if time.monotonic() > end:
-                    print("gamepad-rate: the vehicle did not take off")
-                    return 1
-                time.sleep(0.1)
-            # the stick link's side: every stick message the station accepted from the page
-            accepted = gamepad.GamepadLine._sticks
+        def timed(line, msg):
+            at_link.append(time.monotonic())
+            return took(line, msg)
 
-            def timed(line, msg):
-                at_link.append(time.monotonic())
-                return accepted(line, msg)
-
-            gamepad.GamepadLine._sticks = timed
-            c0 = sim.sticks.count
-            try:
-                page.evaluate(PAD_JS)
-                page.wait_for_timeout(args.seconds * 1000)
-                sent = page.evaluate("window.__sent")
-                page.evaluate("Object.defineProperty(navigator, 'getGamepads', {value: () => []})")
-            finally:
-                gamepad.GamepadLine._sticks = accepted
-            n = sim.sticks.count - c0
-            at_vehicle = list(sim.sticks.arrivals)[-n:] if n else []
-            panel.send("land")
-        result = {"seconds": args.seconds, "live_3d": not args.no_3d, "page": _rates(sent),
-                  "station": _rates(at_link), "vehicle": _rates(at_vehicle), "goal_hz": [20, 50]}
-        v = result["vehicle"]
-        result["meets_goal"] = 20.0 <= v.get("median_hz", 0.0) <= 50.0
-        for where in ("page", "station", "vehicle"):
-            r = result[where]
-            print(f"{where:8s} {r['messages']:4d} stick messages, median {r.get('median_hz')} Hz, "
-                  f"p5 {r.get('p5_hz')} Hz, max gap {r.get('max_gap_s')} s, "
-                  f"{r.get('gaps_over_dead_man')} gap(s) over the {DEAD_MAN_S} s dead-man")
-        print(f"goal 20-50 Hz at the vehicle: {'met' if result['meets_goal'] else 'NOT met'}")
-        if args.out:
-            with open(args.out, "w") as f:
-                json.dump(result, f, indent=2)
-        return 0
-    finally:
-        if "loop" in holder:
-            holder["loop"].call_soon_threadsafe(holder["station"].stop)
-        th.join(timeout=60)
-        sim.stop()
+        gamepad.GamepadLine._sticks = timed
+        c0 = sim.sticks.count
+        try:
+            page.evaluate(PAD_JS)
+            page.wait_for_timeout(args.seconds * 1000)
+            sent = page.evaluate("window.__sent")
+            page.evaluate("Object.defineProperty(navigator, 'getGamepads', {value: () => []})")
+        finally:
+            gamepad.GamepadLine._sticks = took
+        n = sim.sticks.count - c0
+        at_vehicle = list(sim.sticks.arrivals)[-n:] if n else []
+        panel.send("land")
+    result = {"seconds": args.seconds, "live_3d": not args.no_3d, "page": _rates(sent),
+              "station": _rates(at_link), "vehicle": _rates(at_vehicle), "goal_hz": [20, 50]}
+    result["meets_goal"] = 20.0 <= result["vehicle"].get("median_hz", 0.0) <= 50.0
+    for where in ("page", "station", "vehicle"):
+        r = result[where]
+        print(f"{where:8s} {r['messages']:4d} stick messages, median {r.get('median_hz')} Hz, "
+              f"p5 {r.get('p5_hz')} Hz, max gap {r.get('max_gap_s')} s, "
+              f"{r.get('gaps_over_dead_man')} gap(s) over the {DEAD_MAN_S} s dead-man")
+    print(f"goal 20-50 Hz at the vehicle: {'met' if result['meets_goal'] else 'NOT met'}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
