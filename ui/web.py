@@ -194,6 +194,11 @@ class WebView:
                                    brand_color=(0, 120, 170))
         server.gui.set_panel_label(f"{self.title} — {self.role}")
         server.scene.set_up_direction("+z")
+        # Without a GPU (software WebGL) every 3D frame blocks the page's main thread, the video's, until
+        # it is drawn: no image-based lighting (its PMREM passes and fade-in frames at start-up) and
+        # no shadow passes (three cascades, each a render of the scene, every frame).
+        server.scene.configure_environment_map(hdri=None)
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self.server = server
