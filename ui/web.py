@@ -407,6 +407,7 @@ class Page:
         client.camera.look_at = (0.0, 0.0, 0.0)
         client.camera.up_direction = (0.0, 0.0, 1.0)
         self.scene = SceneView(client.scene, on_select=self.select)
+        self._draw_scene_first()
 
         self.video_panel = gui.add_panel()
         with self.video_panel.add_tab("Video"):
@@ -469,6 +470,26 @@ class Page:
                     gui, emit=lambda i: view.submit(self, i), origin=f"pilot@{address}",
                     board=lambda: view.vehicle_board, notify=self._notify,
                     download=lambda name, data: client.send_file_download(name, data, save_immediately=True))
+
+    # the longest the panels wait for the browser's first 3D frame (a hidden tab draws none)
+    FIRST_SCENE_TIMEOUT_S = 15.0
+
+    def _draw_scene_first(self) -> None:
+        """Put the 3D scene on the page and wait for the browser to draw it once, before any panel.
+
+        Without a GPU the first draw of each kind of node (grid, box, label, line, image) compiles its
+        shaders in software, holding the page's main thread for seconds. Done after the panels, that
+        froze the video just as it started; done first, only the empty page waits. A placeholder
+        ground image compiles the textured ground's shader; the map worker replaces it."""
+        self.scene.update(dataclasses.replace(self.view.state.scene, selected=None))
+        self.client.scene.add_image("/map/ground", np.full((2, 2, 3), 200, np.uint8), 0.01, 0.01,
+                                    format="jpeg", position=(0.0, 0.0, -0.05), cast_shadow=False,
+                                    receive_shadow=False)
+        try:
+            self.client.get_render(36, 64, timeout=self.FIRST_SCENE_TIMEOUT_S)
+        except Exception as e:  # a page that renders nothing (hidden tab): the panels come anyway
+            log.info("%s page %d: no first 3D frame (%s); sending the panels", self.view.role,
+                     self.client.client_id, type(e).__name__)
 
     def _map_intent(self, intent: Intent) -> bool:
         ok = self.view.submit(self, intent)
@@ -680,8 +701,9 @@ class Page:
 
     def _render(self, vs: ViewState, force: bool) -> None:
         self._follow_selection(vs.rows)
+        # drawn and encoded before the atomic block: while it is open viser sends this client nothing
+        data = self.view.encoder.jpeg(vs, self.selected)
         with self.client.atomic():
-            data = self.view.encoder.jpeg(vs, self.selected)
             if self.video._data is not data:
                 self.video._data = data
             if self._due("telemetry", self.TELEMETRY_PERIOD_S, force):
