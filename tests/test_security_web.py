@@ -5,6 +5,7 @@ the token gets an intent through — the positive control that proves the forged
 """
 from __future__ import annotations
 
+import threading
 import time
 
 import msgspec
@@ -19,14 +20,26 @@ from ui.web import WebView
 TOKEN = "correct-horse-battery"
 
 
-class RawViserClient:
-    """A hand-rolled viser client: decodes the server's windows, sends any message it likes."""
+def _black_jpeg(width: int, height: int) -> bytes:
+    import cv2
+    import numpy as np
 
-    def __init__(self, port: int, *, ssl_context=None) -> None:
+    return cv2.imencode(".jpg", np.zeros((height, width, 3), np.uint8))[1].tobytes()
+
+
+class RawViserClient:
+    """A hand-rolled viser client: decodes the server's windows, sends any message it likes, and answers
+    a render request with a frame as a browser that draws its 3D scene does (unless `draws=False`)."""
+
+    def __init__(self, port: int, *, ssl_context=None, draws: bool = True) -> None:
+        self.draws = draws
         scheme = "wss" if ssl_context is not None else "ws"
         self.ws = connect(f"{scheme}://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
                           open_timeout=10, ssl=ssl_context)
         self.messages: list[dict] = []
+        # read all the time, as a browser does: a page waits for its first 3D frame before its panels
+        self._reader = threading.Thread(target=self._read, name="raw-viser-client", daemon=True)
+        self._reader.start()
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -10.0, 10.0],
                    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,
                    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
@@ -34,16 +47,26 @@ class RawViserClient:
     def send(self, message: dict) -> None:
         self.ws.send(msgspec.msgpack.encode(message))
 
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+    def _read(self) -> None:
+        while True:
             try:
-                raw = self.ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
+                raw = self.ws.recv()
+            except Exception:  # closed
+                return
             n, c = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
             inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + c], max_output_size=n)
-            self.messages += msgspec.msgpack.decode(inner)["messages"]
+            for m in msgspec.msgpack.decode(inner)["messages"]:
+                self.messages.append(m)
+                if m["type"] == "GetRenderRequestMessage" and self.draws:
+                    try:
+                        self.send({"type": "GetRenderResponseMessage", "payload": _black_jpeg(m["width"], m["height"]),
+                                   "render_uuid": m["render_uuid"]})
+                    except Exception:  # closed meanwhile
+                        return
+
+    def pump(self, seconds: float) -> None:
+        """Let `seconds` of the server's messages arrive."""
+        time.sleep(seconds)
 
     def wait_for_label(self, label: str, timeout_s: float = 15.0) -> str:
         end = time.monotonic() + timeout_s
