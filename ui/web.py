@@ -471,8 +471,9 @@ class Page:
                     board=lambda: view.vehicle_board, notify=self._notify,
                     download=lambda name, data: client.send_file_download(name, data, save_immediately=True))
 
-    # the longest the panels wait for the browser's first 3D frame (a hidden tab draws none)
-    FIRST_SCENE_TIMEOUT_S = 15.0
+    # the longest the panels wait for the browser's first 3D frame (a hidden tab draws none; a browser
+    # on a loaded machine may take longer, and then the panels come anyway)
+    FIRST_SCENE_TIMEOUT_S = 5.0
 
     def _draw_scene_first(self) -> None:
         """Put the 3D scene on the page and wait for the browser to draw it once, before any panel.
