@@ -151,14 +151,15 @@ def test_qgroundcontrol_survey_opened_and_uploaded_whole(st, ctx, plans):
         open_editor(page)
         set_field(page, "Plan name", "survey")
         page.get_by_role("button", name="Open .plan", exact=True).click()
-        page.locator("[data-aerotag=mission-count]").filter(has_text="70 items").wait_for(timeout=30_000)
+        page.locator("[data-aerotag=mission-count]").filter(has_text="13 items").wait_for(timeout=30_000)
         set_field(page, "Plan name", "broken")
         page.get_by_role("button", name="Open .plan", exact=True).click()
         page.get_by_text("not JSON").wait_for(timeout=30_000)
-        assert "70 items" in count_text(page)  # the survey is still there
+        # the survey is still there
+        page.locator("[data-aerotag=mission-count]").filter(has_text="13 items").wait_for(timeout=30_000)
         set_field(page, "Plan name", "survey copy")
         page.get_by_role("button", name="Upload to vehicle", exact=True).click()
-        wait(lambda: len(st.sim.mission) == 70, "the vehicle holding the survey's 70 items", 60)
+        wait(lambda: len(st.sim.mission) == 13, "the vehicle holding the survey's 13 items", 60)
         orig = json.loads(REAL.read_text())["mission"]["items"]
         assert json.loads((plans / "survey copy.plan").read_text())["mission"]["items"] == orig
     finally:

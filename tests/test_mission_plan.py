@@ -27,12 +27,14 @@ def test_qgc_survey_plan_imports_with_the_surveys_waypoints():
     assert len(survey) == 1 and doc["groundStation"] == "QGroundControl"
     inner = survey[0]["TransectStyleComplexItem"]["Items"]
     plan = load_plan(REAL)
-    # camera mode, takeoff, the survey's 67 stored items (waypoints and camera triggers), RTL
-    assert len(plan.items) == 2 + len(inner) + 1 == 70
-    assert [i.command for i in plan.items[2:-1]] == [s["command"] for s in inner]
-    assert plan.items[2].latitude_deg == inner[0]["params"][4] and plan.items[2].altitude_m == 50
-    assert plan.items[-1].command == 20
-    assert plan.home.latitude_deg == pytest.approx(25.05157057141076)
+    # the camera's mode, then the survey's 12 stored items (8 waypoints, 4 camera trigger distances)
+    assert len(plan.items) == 1 + len(inner) == 13
+    assert plan.items[0].command == 530
+    assert [i.command for i in plan.items[1:]] == [s["command"] for s in inner]
+    assert [i.command for i in plan.items].count(16) == 8
+    assert plan.items[1].latitude_deg == inner[0]["params"][4] and plan.items[1].altitude_m == 50
+    assert plan.items[-1].command == 206 and plan.items[-1].params[0] == 0  # triggering off at the end
+    assert plan.home.latitude_deg == pytest.approx(47.39801775617688)
 
 
 def test_saving_it_again_keeps_the_survey_verbatim(tmp_path):
@@ -59,7 +61,7 @@ def test_items_added_after_the_survey_follow_it_and_it_stays_whole(tmp_path):
     jump_ids = [i["doJumpId"] for i in orig if "doJumpId" in i] + [
         s["doJumpId"] for i in orig for s in i.get("TransectStyleComplexItem", {}).get("Items", [])]
     assert added["doJumpId"] == max(jump_ids) + 1
-    assert len(plan_from_dict(doc).items) == 71
+    assert len(plan_from_dict(doc).items) == 14
 
 
 def test_a_survey_changed_here_is_written_as_the_waypoints_that_fly(tmp_path):
@@ -72,8 +74,8 @@ def test_a_survey_changed_here_is_written_as_the_waypoints_that_fly(tmp_path):
 
 
 @pytest.mark.parametrize("mutate, message", [
-    (lambda d: d["mission"]["items"][2]["TransectStyleComplexItem"].pop("Items"), "has no stored items"),
-    (lambda d: d["mission"]["items"][2]["TransectStyleComplexItem"]["Items"][0].update(params=[1, 2]),
+    (lambda d: d["mission"]["items"][1]["TransectStyleComplexItem"].pop("Items"), "has no stored items"),
+    (lambda d: d["mission"]["items"][1]["TransectStyleComplexItem"]["Items"][0].update(params=[1, 2]),
      "must have 7 entries"),
     (lambda d: d.update(fileType="Mission"), "not a QGroundControl plan"),
 ])
@@ -113,7 +115,8 @@ def test_plan_names_the_pilot_types(tmp_path):
 
 def test_the_qgc_survey_flies_on_the_simulated_vehicle():
     """Uploaded over MAVSDK to a simulated vehicle at the plan's home: every item arrives, and the
-    vehicle takes off and flies the survey's first waypoints (checked on the vehicle's own state)."""
+    vehicle takes off (the plan has no take-off item: PX4 climbs to the first waypoint) and flies the
+    survey's first waypoints (checked on the vehicle's own state)."""
     from _vehicle_harness import FAST, LoopThread, wait_until
     from drivers.mavsdk_vehicle import MavsdkVehicle
     from drivers.sim.vehicle import SimVehicle
@@ -131,10 +134,10 @@ def test_the_qgc_survey_flies_on_the_simulated_vehicle():
         assert [i.command for i in sim.mission] == [i.command for i in plan.items]
         lt.run(link.arm())
         lt.run(link.start_mission())
-        # item 2 is the survey's first waypoint, 4 its second (3 sets the camera's trigger distance)
-        wait_until(lambda: sim.mission_reached >= 4, "the survey's first two waypoints reached", 90,
+        # item 1 is the survey's first waypoint, 3 its second (2 sets the camera's trigger distance)
+        wait_until(lambda: sim.mission_reached >= 3, "the survey's first two waypoints reached", 90,
                    show=lambda: (sim.mission_reached, round(sim.e), round(sim.n), round(sim.u)))
-        area = [geo_to_enu(plan.home, i.latitude_deg, i.longitude_deg) for i in plan.items[2:-1]
+        area = [geo_to_enu(plan.home, i.latitude_deg, i.longitude_deg) for i in plan.items
                 if i.command == 16]
         es, ns = zip(*area)
         e0, e1, n0, n1 = min(es), max(es), min(ns), max(ns)
