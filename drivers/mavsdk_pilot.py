@@ -9,17 +9,20 @@ and the COMMAND_ACK's result decides: anything but ACCEPTED is a `CommandDenied`
 """
 from __future__ import annotations
 
+import asyncio
 import json
 import time
 
 from drivers import flight_modes
 from drivers.geofence import FenceCircle, FencePolygon, Geofence, RallyPoint
 from drivers.params_file import ParamValue
-from drivers.vehicle import CommandDenied, NotConnected, VehicleError
+from drivers.vehicle import CommandDenied, CommandTimeout, NotConnected, VehicleError
 
 _MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                5: "IN_PROGRESS", 6: "CANCELLED"}
 MAV_CMD_DO_CHANGE_SPEED = 178
+MISSION_TYPE_RALLY = 2
+RALLY_ACK_S = 1.5  # per try; MAVSDK's mission protocol waits about as long
 MANUAL_STALE_S = 0.5  # the vehicle holds when sticks stop coming for this long (PX4's COM_RC_LOSS_T)
 
 
@@ -130,6 +133,44 @@ class PilotCommands:
                          for i, r in enumerate(fence.rally)]
                 await self._do("upload rally points", lambda: self._plugins["mission"].upload_rally_points(items),
                                timeout_s=self.mission_timeout_s)
+            else:  # none left on board either: RTL would still fly to them
+                await self._clear_rally_points()
+
+    async def _clear_rally_points(self) -> None:
+        """MISSION_CLEAR_ALL for the RALLY type until its MISSION_ACK (MAVSDK uploads no empty list)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        direct = self._direct()
+        sysid, comp = self._autopilot_id or (1, 1)
+        msg = MavlinkMessage("MISSION_CLEAR_ALL", 0, 0, sysid, comp, json.dumps(
+            {"target_system": sysid, "target_component": comp, "mission_type": MISSION_TYPE_RALLY}))
+
+        async def ack() -> int:
+            async for m in direct.subscribe_message("MISSION_ACK"):
+                f = json.loads(m.fields_json or "{}")
+                if int(f.get("mission_type", -1)) == MISSION_TYPE_RALLY:
+                    return int(f.get("type", -1))
+
+        for _ in range(3):  # a lost message or ack: the mission protocol's retries
+            waiter = asyncio.ensure_future(ack())
+            try:
+                await asyncio.sleep(0)  # subscribed before the request goes out
+                await self._do("clear rally points", lambda: direct.send_message(msg))
+                result = await asyncio.wait_for(waiter, RALLY_ACK_S)
+            except asyncio.TimeoutError:
+                continue
+            finally:
+                waiter.cancel()
+            if result != 0:
+                raise CommandDenied(f"clear rally points: refused by the vehicle (MAV_MISSION_RESULT {result})")
+            return
+        raise CommandTimeout(f"clear rally points: no MISSION_ACK from the vehicle in {3 * RALLY_ACK_S:.0f} s")
+
+    def _direct(self):
+        if "direct" not in self._plugins and self._system is not None:
+            from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+            self._plugins["direct"] = MavlinkDirectAsync(self._system)
+        return self._plugins["direct"]
 
     async def download_geofence(self) -> Geofence:
         self._geofence_plugin()

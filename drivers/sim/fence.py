@@ -6,6 +6,11 @@ area, enters an exclusion area, or goes further from home than `GF_MAX_HOR_DIST`
 `GF_MAX_VER_DIST` (0 = no limit), it says so (STATUSTEXT "Geofence breached: ...", critical) and
 acts: 0 none, 1 warning only, 2 Hold, 3 Return, 4 terminate (taken as Land here: the sim has no
 free fall), 5 Land. It acts once per breach; back inside, a new breach acts again.
+
+Return (PX4's `RTL_TYPE`, `rtl_destination`): where RTL and a mission's RTL item fly to and land,
+chosen once when the return starts: 0 (PX4's default) and 3 the closest of home and the rally points,
+1 the closest rally point (home when there is none), 2 home (PX4 then flies a mission's landing,
+which the sim has not: home).
 """
 from __future__ import annotations
 
@@ -16,6 +21,19 @@ MISSION_TYPE_FENCE, MISSION_TYPE_RALLY = 1, 2
 NAV_FENCE_POLYGON_VERTEX_INCLUSION, NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5001, 5002
 NAV_FENCE_CIRCLE_INCLUSION, NAV_FENCE_CIRCLE_EXCLUSION = 5003, 5004
 GF_ACTIONS = {0: "none", 1: "warning", 2: "hold", 3: "return", 4: "terminate", 5: "land"}
+RTL_TYPES = {0: "closest of home and rally points", 1: "closest rally point", 2: "home",
+             3: "closest of home and rally points"}
+
+
+def rtl_destination(e: float, n: float, rally_en: list[tuple[float, float]],
+                    rtl_type: int) -> tuple[str, tuple[float, float]]:
+    """(what it is, (east, north)) of the place a return from (e, n) goes to, home being (0, 0)."""
+    spots = [(f"rally point {k}", p) for k, p in enumerate(rally_en, 1)]
+    if rtl_type == 2 or not spots:
+        return "home", (0.0, 0.0)
+    if rtl_type != 1:
+        spots.append(("home", (0.0, 0.0)))
+    return min(spots, key=lambda s: math.hypot(s[1][0] - e, s[1][1] - n))
 
 
 def _inside(poly: list[tuple[float, float]], e: float, n: float) -> bool:
@@ -50,6 +68,10 @@ class FenceStore:
                 circles.append((it.command == NAV_FENCE_CIRCLE_INCLUSION, e, n, float(it.params[0])))
             i += 1
         return polys, circles
+
+    def rally_en(self, to_enu) -> list[tuple[float, float]]:
+        """The rally points in local metres, in upload order."""
+        return [to_enu(it.x / 1e7, it.y / 1e7) for it in self.items[MISSION_TYPE_RALLY]]
 
     def violation(self, e: float, n: float, u: float, to_enu, max_hor_m: float, max_ver_m: float) -> str | None:
         """Why (e, n, u) breaks the fence, or None."""

@@ -107,6 +107,7 @@ class FlightModel:
         self.wind_now = np.array(self.wind.steady_en())
         self.sticks = sim_manual.Sticks()  # MANUAL_CONTROL, flown in the manual modes
         self.fence = sim_fence.FenceStore()  # geofence and rally points, enforced every step
+        self._rtl_dest: tuple[float, float] | None = None  # where the return under way goes (e, n)
 
     @property
     def flight_mode(self) -> str:
@@ -121,14 +122,33 @@ class FlightModel:
     def _set_mode(self, main: int, sub: int = 0) -> None:
         if (main, sub) != (self.main_mode, self.sub_mode):
             self._next["hb"] = 0.0  # PX4 publishes a mode change at once, not on the next 1 Hz beat
+            self._rtl_dest = None  # a new return chooses its destination again
         self.main_mode, self.sub_mode = main, sub
         if (main, sub) != (MAIN_AUTO, SUB_MISSION) and self.mission_state == mavlink.MISSION_STATE_ACTIVE:
             self.mission_state = mavlink.MISSION_STATE_PAUSED
 
+    def rtl_destination(self) -> tuple[float, float]:
+        """Where the return under way lands (e, n from home), chosen when it starts (RTL_TYPE)."""
+        if self._rtl_dest is None:
+            rally = self.fence.rally_en(lambda la, lo: geo_to_enu(self.home, la, lo))
+            name, self._rtl_dest = sim_fence.rtl_destination(self.e, self.n, rally, int(self.params["RTL_TYPE"][0]))
+            self._statustext(f"RTL: return to {name}")
+        return self._rtl_dest
+
     def _rtl_phase(self) -> str:
-        if math.hypot(self.e, self.n) > 1.0:
-            return "cruise"
-        return "land"
+        de, dn = self.rtl_destination()
+        return "cruise" if math.hypot(self.e - de, self.n - dn) > 1.0 else "land"
+
+    def _return_step(self, dt: float) -> None:
+        """RTL: up to RTL_RETURN_ALT (or stay higher), straight to the destination, land there."""
+        if self._rtl_phase() == "cruise":
+            alt = max(self.u, self.params["RTL_RETURN_ALT"][0])
+            if self.u < alt - 0.5:
+                self._fly_towards(dt, self.e, self.n, alt)
+            else:
+                self._fly_towards(dt, *self.rtl_destination(), alt)
+        else:
+            self._descend(dt)
 
     def _cruise(self) -> float:
         return self.speed_m_s or self.params["MPC_XY_CRUISE"][0]
@@ -189,14 +209,8 @@ class FlightModel:
         elif mode == "RTL":
             if self.landed:
                 self.ve = self.vn = self.vu = 0.0
-            elif self._rtl_phase() == "cruise":
-                alt = max(self.u, self.params["RTL_RETURN_ALT"][0])
-                if self.u < alt - 0.5:
-                    self._fly_towards(dt, self.e, self.n, alt)
-                else:
-                    self._fly_towards(dt, 0.0, 0.0, alt)
             else:
-                self._descend(dt)
+                self._return_step(dt)
         elif mode == "MISSION":
             self._mission_step(dt, now)
         elif mode in sim_manual.MANUAL_MODES:

@@ -145,6 +145,7 @@ class MissionProtocol:
 
     def _mission_reached(self, now: float) -> None:
         seq = self.mission_current
+        self._rtl_dest = None
         self.mission_reached = seq
         self._send(self._ap, self._ap.mav.mission_item_reached_encode(seq))
         self.hold_until = 0.0
@@ -183,11 +184,8 @@ class MissionProtocol:
         elif c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             if self.landed:
                 self._mission_reached(now)
-            elif math.hypot(self.e, self.n) > 1.0:
-                alt = max(self.u, self.params["RTL_RETURN_ALT"][0])
-                self._fly_towards(dt, 0.0, 0.0, alt) if self.u >= alt - 0.5 else self._fly_towards(dt, self.e, self.n, alt)
             else:
-                self._descend(dt)
+                self._return_step(dt)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             e, n, _ = self._item_target(it)
             if self.landed:

@@ -10,6 +10,7 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MIS_TAKEOFF_ALT": (10.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "RTL_RETURN_ALT": (20.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "RTL_DESCEND_ALT": (10.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "RTL_TYPE": (0.0, mavlink.MAV_PARAM_TYPE_INT32),  # drivers/sim/fence.py RTL_TYPES; 0 = closest of home/rally
     "MPC_XY_CRUISE": (8.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_Z_VEL_MAX_UP": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_Z_VEL_MAX_DN": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
