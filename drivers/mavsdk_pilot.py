@@ -85,6 +85,17 @@ class PilotCommands:
             raise VehicleError("set altitude: the vehicle is not flying (take off first)")
         await self.goto(pos.latitude_deg, pos.longitude_deg, home.absolute_altitude_m + alt, float("nan"))
 
+    # ---------------------------------------------------------------- missions
+
+    async def set_mission_current(self, seq: int) -> None:
+        """Fly on from item `seq` of the mission on board (MISSION_SET_CURRENT, MAVSDK's MissionRaw),
+        e.g. after a re-upload, which starts a mission over from its first item."""
+        seq = int(seq)
+        if seq < 0:
+            raise VehicleError(f"set current mission item: {seq} is not an item index")
+        await self._do(f"set current mission item {seq}",
+                       lambda: self._plugins["mission"].set_current_mission_item(seq))
+
     # ---------------------------------------------------------------- parameters
 
     async def list_params(self) -> dict[str, ParamValue]:

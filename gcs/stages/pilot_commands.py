@@ -78,15 +78,22 @@ def _latlon(a: dict) -> tuple[float, float]:
     return lat, lon
 
 
+def waypoint_index(plan: MissionPlan | None) -> int:
+    """Where `with_waypoint` puts the new waypoint: before the plan's final RTL/land items."""
+    items = list(plan.items) if plan is not None and plan.items else [None]  # an empty plan gets a take-off first
+    at = len(items)
+    while at > 0 and items[at - 1] is not None and items[at - 1].command in (NAV_RETURN_TO_LAUNCH, NAV_LAND):
+        at -= 1
+    return at
+
+
 def with_waypoint(plan: MissionPlan | None, lat: float, lon: float, alt_m: float) -> MissionPlan:
     """The plan with one more waypoint before its final RTL/land (a take-off first when it was empty)."""
     items = list(plan.items) if plan is not None else []
     wp = MissionItem(NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, float("nan")), lat, lon, alt_m)
+    at = waypoint_index(plan)
     if not items:
         items = [MissionItem(NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, float("nan")), 0.0, 0.0, alt_m)]
-    at = len(items)
-    while at > 0 and items[at - 1].command in (NAV_RETURN_TO_LAUNCH, NAV_LAND):
-        at -= 1
     items.insert(at, wp)
     if plan is None:
         return MissionPlan(items=tuple(items))
@@ -122,10 +129,17 @@ async def execute(station: "Station", link, intent: Intent) -> str:
         alt = float(a.get("altitude_m", station.state.vehicle.relative_altitude_m or 10.0))
         if not 1.0 <= alt <= 500.0:
             raise VehicleError(f"waypoint altitude {alt} m out of range (1..500 m above home)")
-        plan = with_waypoint(station.ctx.mission_plan, lat, lon, alt)
-        await link.upload_mission(plan)
+        old = station.ctx.mission_plan
+        keep = await _item_under_way(station, link, old)
+        plan = with_waypoint(old, lat, lon, alt)
+        await link.upload_mission(plan)  # the vehicle starts the new mission from its first item...
         show_mission(station, plan)
-        return f"waypoint {len(plan.waypoints())} added and the mission uploaded ({len(plan.items)} items)"
+        said = f"waypoint {len(plan.waypoints())} added and the mission uploaded ({len(plan.items)} items)"
+        if keep is None:
+            return said
+        seq = keep if keep < waypoint_index(old) else keep + 1
+        await link.set_mission_current(seq)  # ...so it is told to carry on with the item it was flying
+        return f"{said}; carrying on with item {seq + 1}"
     if n == "params_refresh":
         params = await link.list_params()
         board(station).set_params(params)
@@ -169,6 +183,23 @@ async def execute(station: "Station", link, intent: Intent) -> str:
         await link.stop_manual_control()
         return "sticks released: holding"
     raise VehicleError(f"'{n}' is not a pilot command")
+
+
+async def _item_under_way(station: "Station", link, plan: MissionPlan | None) -> int | None:
+    """The index of the mission item the vehicle is flying (or paused at) when that mission is `plan`;
+    None when there is none to keep: no mission, not started, finished, or not this plan on board."""
+    v = station.state.vehicle
+    if plan is None or not plan.items or v.mission_total != len(plan.items) or v.mission_current <= 0 \
+            or not callable(getattr(link, "set_mission_current", None)):
+        return None
+    try:
+        progress = await link.mission_progress()
+    except VehicleError as e:
+        log.info("add waypoint: no mission progress (%s); the mission starts over", e)
+        return None
+    if progress.finished or not 0 < progress.current < len(plan.items):
+        return None
+    return progress.current
 
 
 async def manual_lane(station: "Station", link, queue: asyncio.Queue, run_intent) -> None:
