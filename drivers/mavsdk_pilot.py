@@ -11,16 +11,21 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import time
+from collections.abc import AsyncIterator
 
 from drivers import flight_modes
 from drivers.geofence import FenceCircle, FencePolygon, Geofence, RallyPoint
 from drivers.params_file import ParamValue
-from drivers.vehicle import CommandDenied, CommandTimeout, NotConnected, VehicleError
+from drivers.vehicle import CaptureStatus, CommandDenied, CommandTimeout, NotConnected, PhotoTaken, VehicleError
+
+log = logging.getLogger("drivers.mavsdk_pilot")
 
 _MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                5: "IN_PROGRESS", 6: "CANCELLED"}
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_REQUEST_MESSAGE, MSG_CAMERA_CAPTURE_STATUS = 512, 262
 MISSION_TYPE_RALLY = 2
 RALLY_ACK_S = 1.5  # per try; MAVSDK's mission protocol waits about as long
 MANUAL_STALE_S = 0.5  # the vehicle holds when sticks stop coming for this long (PX4's COM_RC_LOSS_T)
@@ -31,6 +36,8 @@ class PilotCommands:
 
     _autopilot_type: int | None = None
     _manual_started = False
+    _video_on = False  # between a start_video and a stop_video the camera accepted
+    _capture_status_due = False  # ask for the capture status now (after a start/stop)
 
     # ---------------------------------------------------------------- flight modes
 
@@ -95,6 +102,67 @@ class PilotCommands:
             raise VehicleError(f"set current mission item: {seq} is not an item index")
         await self._do(f"set current mission item {seq}",
                        lambda: self._plugins["mission"].set_current_mission_item(seq))
+
+    # ---------------------------------------------------------------- camera feedback
+
+    async def camera_events(self) -> AsyncIterator[PhotoTaken | CaptureStatus]:
+        """What the camera says: each photo it took (MAVSDK's capture-info stream, from
+        CAMERA_IMAGE_CAPTURED) and its capture status (CAMERA_CAPTURE_STATUS), asked for once a second
+        while video records and once after each start/stop (a camera sends it only when asked)."""
+        q: asyncio.Queue = asyncio.Queue(maxsize=200)
+
+        def put(ev) -> None:
+            if not q.full():
+                q.put_nowait(ev)
+
+        def photos():
+            return self._plugins["camera"].subscribe_capture_info()
+
+        def on_photo(c) -> None:
+            p = c.position
+            put(PhotoTaken(int(c.index), p.latitude_deg, p.longitude_deg, p.absolute_altitude_m,
+                           p.relative_altitude_m, bool(c.is_success), int(c.time_utc_us), c.file_url))
+
+        def capture_statuses():
+            return self._direct().subscribe_message("CAMERA_CAPTURE_STATUS")
+
+        def on_status(m) -> None:
+            f = json.loads(m.fields_json or "{}")
+            put(CaptureStatus(int(f.get("video_status", 0)) == 1, float(f.get("recording_time_ms", 0)) / 1000.0,
+                              int(f.get("image_count", 0))))
+
+        tasks = [asyncio.ensure_future(self._follow(photos, on_photo)),
+                 asyncio.ensure_future(self._follow(capture_statuses, on_status)),
+                 asyncio.ensure_future(self._ask_capture_status())]
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            for t in tasks:
+                t.cancel()
+
+    async def _ask_capture_status(self, period_s: float = 1.0) -> None:
+        """REQUEST_MESSAGE(CAMERA_CAPTURE_STATUS) to the camera, sent without waiting for its ack: the
+        answer is the message itself, and a lost one is asked again a second later."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        last = 0.0
+        while True:
+            await asyncio.sleep(0.1)
+            now = time.monotonic()
+            if not (self._capture_status_due or (self._video_on and now - last >= period_s)):
+                continue
+            self._capture_status_due, last = False, now
+            try:
+                cid = await self._camera_ident()
+                sysid = (self._autopilot_id or (1, 1))[0]
+                fields = {"target_system": sysid, "target_component": cid, "command": MAV_CMD_REQUEST_MESSAGE,
+                          "confirmation": 0, "param1": MSG_CAMERA_CAPTURE_STATUS,
+                          **{f"param{i}": 0.0 for i in range(2, 8)}}
+                msg = MavlinkMessage("COMMAND_LONG", 0, 0, sysid, cid, json.dumps(fields))
+                await self._do("camera capture status", lambda: self._direct().send_message(msg))
+            except VehicleError as e:
+                log.debug("capture status not asked: %s", e)
 
     # ---------------------------------------------------------------- parameters
 

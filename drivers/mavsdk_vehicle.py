@@ -595,10 +595,12 @@ class MavsdkVehicle(PilotCommands):
     async def start_video(self) -> None:
         cid = await self._camera_ident()
         await self._do("start video", lambda: self._plugins["camera"].start_video(cid))
+        self._video_on = self._capture_status_due = True  # camera_events reports the recording time
 
     async def stop_video(self) -> None:
         cid = await self._camera_ident()
         await self._do("stop video", lambda: self._plugins["camera"].stop_video(cid))
+        self._video_on, self._capture_status_due = False, True
 
     async def video_stream_uri(self) -> str:
         cid = await self._camera_ident()

@@ -85,6 +85,43 @@ class MissionPlan:
 
 
 @dataclass(frozen=True, slots=True)
+class PhotoTaken:
+    """A photo the vehicle's camera says it took (CAMERA_IMAGE_CAPTURED): where, and whether it worked."""
+
+    index: int  # the camera's image index, from 0
+    latitude_deg: float
+    longitude_deg: float
+    absolute_altitude_m: float
+    relative_altitude_m: float
+    success: bool
+    time_utc_us: int = 0
+    file_url: str = ""
+    kind = "photo"
+
+    def describe(self) -> str:
+        where = f"{self.latitude_deg:.6f}, {self.longitude_deg:.6f}"
+        if not self.success:
+            return f"photo {self.index + 1} failed (camera at {where})"
+        return f"photo {self.index + 1} taken at {where} ({self.relative_altitude_m:.1f} m above home)"
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureStatus:
+    """The camera's capture status (CAMERA_CAPTURE_STATUS): video recording and for how long, photos taken."""
+
+    recording: bool
+    recording_time_s: float
+    image_count: int
+    kind = "video"
+
+    def describe(self) -> str:
+        if self.recording:
+            m, s = divmod(int(self.recording_time_s), 60)
+            return f"recording video {m}:{s:02d}"
+        return f"not recording video ({self.image_count} photos taken)"
+
+
+@dataclass(frozen=True, slots=True)
 class MissionProgress:
     current: int
     total: int

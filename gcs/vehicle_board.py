@@ -11,6 +11,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from drivers.params_file import ParamValue, format_qgc
+from drivers.vehicle import CaptureStatus
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,6 +31,7 @@ class VehicleBoard:
         self.params: dict[str, ParamValue] = {}
         self.params_read_s: float | None = None
         self._results: deque[CommandResult] = deque(maxlen=50)
+        self.capture: CaptureStatus | None = None  # the camera's last capture status
         self.version = 0  # bumps on every change, so pages redraw only when needed
 
     def set_modes(self, family: str, names: list[str]) -> None:
@@ -54,10 +56,16 @@ class VehicleBoard:
             self._results.append(CommandResult(time.time(), intent, origin, ok, message))
             self.version += 1
 
-    def results(self, origin: str | None = None) -> list[CommandResult]:
-        """Newest first; only those from `origin` when given."""
+    def set_capture(self, status: CaptureStatus) -> None:
         with self._lock:
-            return [r for r in reversed(self._results) if origin is None or r.origin == origin]
+            if status != self.capture:
+                self.capture = status
+                self.version += 1
+
+    def results(self, origin: str | None = None) -> list[CommandResult]:
+        """Newest first; only those from `origin` when given, and those for every page (origin "*")."""
+        with self._lock:
+            return [r for r in reversed(self._results) if origin is None or r.origin in (origin, "*")]
 
     def snapshot(self) -> tuple[int, str, list[str], dict[str, ParamValue]]:
         with self._lock:

@@ -7,6 +7,7 @@ page cannot command. Screenshots in artifacts/.
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import pytest
@@ -202,17 +203,25 @@ def test_geofence_that_does_not_close_is_not_uploaded_and_a_good_one_is(running,
     page.close()
 
 
-def test_camera_buttons_reach_the_camera(running, ctx):
+def test_camera_buttons_reach_the_camera_and_the_page_says_what_it_did(running, ctx):
     sim = sim_of(running)
     page = vehicle_tab(running, ctx)
     shots = sim.image_index
     page.get_by_role("button", name="Take photo", exact=True).click()
     wait_until(lambda: sim.image_index == shots + 1, "a photo")
+    at = sim.position()  # on the ground, where CAMERA_IMAGE_CAPTURED says the camera was
+    feedback(page, f"photo {shots + 1} taken at {at.latitude_deg:.6f}, {at.longitude_deg:.6f}")
     page.get_by_role("button", name="Start video", exact=True).click()
     wait_until(lambda: sim.recording_since is not None, "video recording")
+    status = page.locator("[data-aerotag=camera-status][data-recording='1']")
+    status.filter(has_text="recording video 0:0").wait_for(timeout=15_000)
+    status.filter(has_text=re.compile(r"recording video 0:0[2-9]")).wait_for(timeout=15_000)  # the time runs
     page.get_by_role("button", name="Stop video", exact=True).click()
     wait_until(lambda: sim.recording_since is None, "video stopped")
+    page.locator("[data-aerotag=camera-status][data-recording='0']",
+                 has_text=f"not recording video ({shots + 1} photos taken)").wait_for(timeout=15_000)
     feedback(page, "video stop: done")
+    page.screenshot(path=str(ARTIFACTS / "browser_vehicle_camera.png"))
     page.close()
 
 

@@ -17,11 +17,13 @@ from gcs.config import DEFAULTS
 
 
 class Running:
-    def __init__(self) -> None:
+    def __init__(self, *, record_dir=None) -> None:
         self.lt = LoopThread()
         self.sim = SimVehicle("udpin://127.0.0.1:0", params=FAST).start()
         cfg = copy.deepcopy(DEFAULTS)
         cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{self.sim.port}"
+        if record_dir is not None:
+            cfg["record"]["dir"] = str(record_dir)
         self.out = io.StringIO()
         self.station = bootstrap(cfg, sim=self.sim, status_line=True, status_stream=self.out)
         self.alerts = []

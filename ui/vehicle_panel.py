@@ -4,7 +4,8 @@ Like ui.controls, nothing here touches the vehicle: each action becomes an Inten
 (the web view checks control before publishing it). What a pilot might regret (a mode change other
 than the safe ones, an altitude change, a parameter edit, an import, a geofence upload) asks first;
 Hold/RTL/Land as modes, speed, camera and reading parameters act on one click. The tab shows the
-outcome of this page's commands (the board the station gives: gcs/vehicle_board.py) and the
+outcome of this page's commands and what the vehicle reports by itself (each photo taken and where;
+the board the station gives: gcs/vehicle_board.py), the camera's recording status, and the
 vehicle's parameters as last read.
 """
 from __future__ import annotations
@@ -47,6 +48,7 @@ class VehiclePanel:
             self._button("photo", "Take photo", lambda: self.send("photo"))
             self._button("video_start", "Start video", lambda: self.send("video_start"), color="red")
             self._button("video_stop", "Stop video", lambda: self.send("video_stop"))
+            self.camera_status = gui.add_html("")
         with gui.add_folder("Geofence"):
             self._button("fence_upload", "Upload plan's geofence", lambda: self.ask(
                 "Upload geofence", "Upload the plan's geofence and rally points? The vehicle enforces them "
@@ -160,11 +162,19 @@ class VehiclePanel:
         if params is not self._params:
             self._params = params
             self._show_params()
+        self._show_capture(getattr(board, "capture", None))
         rows = board.results(self.origin)[:3]
         self.feedback.content = "".join(
             f"<div data-aerotag='vehicle-result' data-ok='{int(r.ok)}' style='font-size:12px;color:"
             f"{'#2e7d32' if r.ok else '#c62828'}'>{'✔' if r.ok else '✖'} {html.escape(r.message)}</div>"
             for r in rows)
+
+    def _show_capture(self, status) -> None:
+        if status is None:
+            return
+        dot = "<span style='color:#c62828'>&#9679;</span> " if status.recording else ""
+        self.camera_status.content = (f"<div data-aerotag='camera-status' data-recording='{int(status.recording)}' "
+                                      f"style='font-size:12px'>{dot}{html.escape(status.describe())}</div>")
 
     def _show_params(self) -> None:
         q = str(self.search.value).strip().upper()

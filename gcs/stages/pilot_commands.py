@@ -43,6 +43,7 @@ LANES = {"roi": "gimbal", "manual_control": "manual", "manual_stop": "manual", "
          "param_set": "params", "params_import": "params"}
 NOT_A_TAKEOVER = frozenset({"params_refresh", "param_set", "params_import", "fence_download"})
 MANUAL_DEAD_MAN_S = 0.5
+ALL_PAGES = "*"  # the origin of a board result every pilot page shows (what the vehicle reports by itself)
 
 
 def board(station: "Station"):

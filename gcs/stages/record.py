@@ -32,7 +32,7 @@ log = logging.getLogger("gcs.stages.record")
 TOPICS: dict[str, str] = {
     "vehicle": "fifo", "frame": "fifo", "tracks": "fifo", "detections": "fifo", "imu": "fifo",
     "watch_status": "fifo", "profile": "fifo", "posture": "fifo", "tags": "fifo", "truth": "fifo",
-    "alert": "fifo", "alert_ack": "fifo", "intent": "fifo", "control": "fifo",
+    "alert": "fifo", "alert_ack": "fifo", "intent": "fifo", "control": "fifo", "camera": "fifo",
 }
 
 FRAMES_QUEUED = 32  # the bus's bound on frames waiting for this stage (images: memory), beyond it dropped and reported
@@ -53,6 +53,7 @@ WRITERS: dict[str, Writer] = {
     "alert_ack": lambda rec, t, a: rec.put_ack(t, a),
     "intent": lambda rec, t, i: rec.put_action(t, i),
     "control": lambda rec, t, line: rec.put_event(t, "control", line),  # who holds control, refusals
+    "camera": lambda rec, t, ev: rec.put_event(t, ev.kind, ev.describe()),  # photos taken, video on/off
 }
 
 

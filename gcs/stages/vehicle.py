@@ -5,7 +5,9 @@ station stops), then at 10 Hz stores the VehicleState in `station.state.vehicle`
 the bus "vehicle"; it executes every "intent" the vehicle understands through the link, and raises
 Alerts: `link_lost` (within `vehicle.link_loss_s` of the last heartbeat), `link_restored`,
 `gps_lost`, `low_battery`, `command_failed` (with the link's clear error), `vehicle_message` (the
-autopilot's warnings, e.g. "Arming denied: no GPS fix").
+autopilot's warnings, e.g. "Arming denied: no GPS fix"). What the camera reports (a link with
+`camera_events`: each photo taken and where, the video recording's status) goes to the pilot pages'
+board and, on the bus "camera", into the mission.
 
 `status_line_stage` prints one status line per second (headless mode); `flight_script_stage` flies
 take off - hover - land within a time budget (the demo's flight until the scenario flies it).
@@ -26,7 +28,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-from drivers.vehicle import MissionPlan, NotConnected, VehicleError, VehicleLink
+from drivers.vehicle import CaptureStatus, MissionPlan, NotConnected, PhotoTaken, VehicleError, VehicleLink
 from fusion.geodesy import enu_to_geo, geo_to_enu
 from fusion.types import Alert, AlertKind, GeoPoint, Intent, VehicleState
 from gcs.stages import pilot_commands
@@ -58,6 +60,8 @@ async def stage(station: "Station") -> None:
              asyncio.create_task(_mission_on_board(station, link), name="vehicle:mission"),
              asyncio.create_task(_texts(station, link), name="vehicle:texts"),
              asyncio.create_task(_execute_intents(station, link, intents), name="vehicle:intents")]
+    if callable(getattr(link, "camera_events", None)):
+        tasks.append(asyncio.create_task(_camera_feedback(station, link), name="vehicle:camera"))
     try:
         await asyncio.gather(*tasks)
     finally:
@@ -143,6 +147,23 @@ async def _texts(station: "Station", link: VehicleLink) -> None:
             _alert(station, "vehicle_message", body)
         else:
             log.info("vehicle: %s", body)
+
+
+async def _camera_feedback(station: "Station", link) -> None:
+    """What the camera reports goes to every pilot page (the board) and, photos and each start or stop
+    of recording, into the mission (bus "camera": the record stage writes them as events)."""
+    recording = False
+    async for ev in link.camera_events():
+        b = pilot_commands.board(station)
+        if isinstance(ev, PhotoTaken):
+            b.result("photo_taken", pilot_commands.ALL_PAGES, ev.success, ev.describe())
+            station.bus.publish("camera", ev)
+            log.info("camera: %s", ev.describe())
+        elif isinstance(ev, CaptureStatus):
+            b.set_capture(ev)
+            if ev.recording != recording:
+                station.bus.publish("camera", ev)
+            recording = ev.recording
 
 
 # ---------------------------------------------------------------- intents
