@@ -86,3 +86,57 @@ def test_the_station_tells_every_pilot_page_and_records_the_photo_in_the_mission
     assert any(d.startswith("photo: photo 1 taken at ") for d in details), details
     assert any(d.startswith("video: recording video 0:0") for d in details), details
     assert any(d.startswith("video: not recording video (1 photos taken)") for d in details), details
+
+
+def test_another_ground_station_gets_a_missed_photo_again_and_the_status_stream_it_asks_for():
+    """pymavlink as a plain ground station: CAMERA_IMAGE_CAPTURED of an earlier photo on request
+    (REQUEST_MESSAGE, param 2 = its index; a photo never taken is DENIED), and CAMERA_CAPTURE_STATUS
+    streamed at the rate VIDEO_START_CAPTURE's param 2 asks for, until the stop."""
+    import os
+    import time
+
+    from pymavlink import mavutil
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from drivers.sim.vehicle import SimVehicle
+
+    sim = SimVehicle("udpin://127.0.0.1:0").start()
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sim.port}", source_system=255, dialect="common")
+    try:
+        def send(cmd, *p):
+            gcs.mav.command_long_send(1, 100, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
+
+        def next_msg(kind, pred=lambda m: True, timeout_s=5.0):
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                m = gcs.recv_match(type=kind, blocking=True, timeout=0.2)
+                if m is not None and pred(m):
+                    return m
+            raise AssertionError(f"no {kind} within {timeout_s} s")
+
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+        next_msg("HEARTBEAT")
+        for _ in range(2):
+            send(2000, 0, 0, 1, 0)  # IMAGE_START_CAPTURE, one image
+        next_msg("CAMERA_IMAGE_CAPTURED", lambda m: m.image_index == 1)
+        send(512, 263, 0)  # REQUEST_MESSAGE CAMERA_IMAGE_CAPTURED, image 0
+        again = next_msg("CAMERA_IMAGE_CAPTURED", lambda m: m.image_index == 0)
+        assert again.capture_result == 1 and again.lat == int(sim.home.latitude_deg * 1e7)
+        assert next_msg("COMMAND_ACK", lambda m: m.command == 512).result == 0
+        send(512, 263, 7)  # a photo never taken
+        assert next_msg("COMMAND_ACK", lambda m: m.command == 512).result == 2  # DENIED
+        send(2500, 0, 4)  # VIDEO_START_CAPTURE, status at 4 Hz
+        first = next_msg("CAMERA_CAPTURE_STATUS", lambda m: m.video_status == 1)
+        t0 = time.monotonic()
+        later = next_msg("CAMERA_CAPTURE_STATUS", lambda m: m.recording_time_ms >= first.recording_time_ms + 500)
+        assert later.video_status == 1 and time.monotonic() - t0 < 3.0  # unasked, while recording
+        send(2501, 0)  # VIDEO_STOP_CAPTURE
+        next_msg("COMMAND_ACK", lambda m: m.command == 2501)
+        time.sleep(0.6)
+        while gcs.recv_match(type="CAMERA_CAPTURE_STATUS", blocking=False) is not None:
+            pass
+        time.sleep(0.8)
+        assert gcs.recv_match(type="CAMERA_CAPTURE_STATUS", blocking=True, timeout=0.3) is None  # stream stopped
+    finally:
+        gcs.close()
+        sim.stop()

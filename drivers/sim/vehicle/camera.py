@@ -11,20 +11,32 @@ from drivers.sim.vehicle.px4 import GIMBAL_COMP, mavlink, param_int
 
 
 class CameraComponent:
-    """State: `image_index` (photos taken), `recording_since` (monotonic s, None when not recording)."""
+    """State: `image_index` (photos taken), `recording_since` (monotonic s, None when not recording),
+    `photos` (each photo's CAMERA_IMAGE_CAPTURED, sent again when a station asks for a missed one),
+    `capture_status_hz` (the CAMERA_CAPTURE_STATUS rate VIDEO_START_CAPTURE asked for; 0: only on request)."""
 
     def _reset_camera(self) -> None:
         self.image_index = 0
         self.recording_since: float | None = None
+        self.photos: list = []
+        self.capture_status_hz = 0.0
 
     def _take_photo(self) -> None:
         self.image_index += 1
         p = self.position()
         q = euler_to_q(0.0, math.radians(self.g_pitch), math.radians(self.yaw + self.g_yaw))
-        self._send(self._camera, self._camera.mav.camera_image_captured_encode(
+        msg = self._camera.mav.camera_image_captured_encode(
             self._boot_ms(), int(time.time() * 1e6), 0, int(p.latitude_deg * 1e7), int(p.longitude_deg * 1e7),
             int(p.absolute_altitude_m * 1000), int(self.u * 1000), q, self.image_index - 1, 1,
-            f"sim://photo/{self.image_index:05d}.jpg".encode()))
+            f"sim://photo/{self.image_index:05d}.jpg".encode())
+        self.photos.append(msg)
+        self._send(self._camera, msg)
+
+    def _camera_step(self) -> None:
+        """While recording, CAMERA_CAPTURE_STATUS at the rate the start asked for (MAVLink camera protocol)."""
+        if self.recording_since is not None and self.capture_status_hz > 0 \
+                and self._due("capture_status", 1.0 / self.capture_status_hz):
+            self._camera_message(mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS)
 
     def _camera_message(self, msg_id: int) -> int:
         cam, ms = self._camera, self._boot_ms()
@@ -58,6 +70,12 @@ class CameraComponent:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cam_request_message(self, c: Command) -> int:
+        if param_int(c.p[0]) == mavlink.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED:  # param 2: the image index
+            index = param_int(c.p[1])
+            if not 0 <= index < len(self.photos):
+                return mavlink.MAV_RESULT_DENIED
+            self._send(self._camera, self.photos[index])
+            return mavlink.MAV_RESULT_ACCEPTED
         return self._camera_message(param_int(c.p[0]))
 
     def _cam_request_information(self, c: Command) -> int:
@@ -69,10 +87,13 @@ class CameraComponent:
 
     def _cam_video_start(self, c: Command) -> int:
         self.recording_since = time.monotonic()
+        hz = c.p[1]  # param 2: CAMERA_CAPTURE_STATUS frequency while recording
+        self.capture_status_hz = min(float(hz), 10.0) if hz == hz and hz > 0 else 0.0
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cam_video_stop(self, c: Command) -> int:
         self.recording_since = None
+        self.capture_status_hz = 0.0
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cam_accept(self, c: Command) -> int:

@@ -249,6 +249,7 @@ class FlightModel:
         # gimbal: the manager turns the setpoint (or the ROI) into device angles; the device slews
         self._gimbal_step(dt)
         self._fence_step()
+        self._camera_step()
 
     def _on_manual_control(self, m) -> None:
         if m.target in (0, SYSTEM_ID):
