@@ -118,7 +118,7 @@ class CaptureStatus:
         if self.recording:
             m, s = divmod(int(self.recording_time_s), 60)
             return f"recording video {m}:{s:02d}"
-        return f"not recording video ({self.image_count} photos taken)"
+        return f"not recording video (photos taken: {self.image_count})"
 
 
 @dataclass(frozen=True, slots=True)

@@ -219,7 +219,7 @@ def test_camera_buttons_reach_the_camera_and_the_page_says_what_it_did(running, 
     page.get_by_role("button", name="Stop video", exact=True).click()
     wait_until(lambda: sim.recording_since is None, "video stopped")
     page.locator("[data-aerotag=camera-status][data-recording='0']",
-                 has_text=f"not recording video ({shots + 1} photos taken)").wait_for(timeout=15_000)
+                 has_text=f"not recording video (photos taken: {shots + 1})").wait_for(timeout=15_000)
     feedback(page, "video stop: done")
     page.screenshot(path=str(ARTIFACTS / "browser_vehicle_camera.png"))
     page.close()

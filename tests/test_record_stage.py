@@ -9,6 +9,7 @@ import numpy as np
 
 from fusion.types import (Alert, Detection, Frame, ImuBatch, Intent, PostureEstimate, Tag, TrackSnapshot,
                           VehicleState, WatchProfile, WatchStatus)
+from drivers.vehicle import PhotoTaken
 from gcs.recording.replay import Mission
 
 # topic -> (an item as the station's stages publish it, the table it must land in)
@@ -29,6 +30,7 @@ ITEMS = {
     "alert_ack": (Alert(1.0, "fall", "", "v1", id=1, acknowledged_s=2.0, acknowledged_by="pilot"), "acks"),
     "intent": (Intent("follow", {"track": "v1"}), "actions"),
     "control": ("control: REFUSED takeoff {} from pilot@127.0.0.1:5000: not in control", "events"),
+    "camera": (PhotoTaken(0, 47.3977, 8.5456, 498.0, 10.0, True), "events"),
 }
 
 
@@ -72,6 +74,8 @@ def test_every_subscribed_topic_is_recorded_in_its_table(tmp_path):
             assert n >= 1, f"topic {topic}: nothing in table {table}"
         assert m.con.execute("SELECT frame_seq FROM detections").fetchone()[0] == 7  # a Frame's seq, not the Frame
         assert m.tags_at(m.t1_s + 1)["v1"].watch_id == "w1"  # a dict of tags is recorded as its values
+        assert m.con.execute("SELECT detail FROM events WHERE kind = 'photo'").fetchone()[0] == \
+            "photo 1 taken at 47.397700, 8.545600 (10.0 m above home)"
 
 
 def test_a_malformed_item_is_skipped_and_the_others_are_recorded(tmp_path):

@@ -85,7 +85,7 @@ def test_the_station_tells_every_pilot_page_and_records_the_photo_in_the_mission
     details = [label for _, label in events]
     assert any(d.startswith("photo: photo 1 taken at ") for d in details), details
     assert any(d.startswith("video: recording video 0:0") for d in details), details
-    assert any(d.startswith("video: not recording video (1 photos taken)") for d in details), details
+    assert any(d.startswith("video: not recording video (photos taken: 1)") for d in details), details
 
 
 def test_another_ground_station_gets_a_missed_photo_again_and_the_status_stream_it_asks_for():

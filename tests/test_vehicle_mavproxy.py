@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from drivers.sim.vehicle import DEFAULT_HOME, enu_to_geo
+from drivers.sim.vehicle.params import DEFAULT_PARAMS
 
 REPO = Path(__file__).resolve().parent.parent
 PEERS = REPO / ".peers" / "mavproxy"  # `make test` installs MAVProxy there (Makefile: peers)
@@ -122,7 +123,8 @@ def test_mavproxy_reads_telemetry_changes_modes_arms_takes_off_and_flies_a_missi
                  "--default-modules=mode,wp,arm,cmdlong,param,misc"], tmp_path)
     try:
         # telemetry (heartbeat, GPS_RAW_INT, GLOBAL_POSITION_INT) and the parameter list (PARAM_REQUEST_LIST)
-        mp.expect_all(["online system 1", "GPS lock at 488 meters", "Mode LOITER", "Received 21 parameters"], 40)
+        mp.expect_all(["online system 1", "GPS lock at 488 meters", "Mode LOITER",
+                       f"Received {len(DEFAULT_PARAMS)} parameters"], 40)
         mp.type("mode")
         mp.expect("Available modes:")
         mp.type("long DO_SET_MODE 1 3 0")  # POSCTL
