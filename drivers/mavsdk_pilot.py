@@ -1,7 +1,8 @@
 """What a pilot does beyond arm/take off/land, through MAVSDK: flight modes by name (PX4 and
-ArduPilot), speed and altitude changes, parameters (the param plugin), geofence and rally points
-(the geofence and mission-raw plugins), manual control (MANUAL_CONTROL through the manual-control
-plugin). A mixin of `MavsdkVehicle` (it relies on its `_do`, `_system`, `_plugins`, `_s`).
+ArduPilot), speed and altitude changes, the current mission item, the camera's feedback (photos
+taken, recording status), parameters (the param plugin), geofence and rally points (the geofence and
+mission-raw plugins), manual control (MANUAL_CONTROL through the manual-control plugin). A mixin of
+`MavsdkVehicle` (it relies on its `_do`, `_system`, `_plugins`, `_s`, `_follow`, `_camera_ident`).
 
 Flight modes go as MAV_CMD_DO_SET_MODE through MAVSDK's mavlink-direct plugin (MAVSDK's action
 plugin only knows its own handful of modes), to the component whose heartbeat named the autopilot,

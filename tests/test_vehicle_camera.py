@@ -1,8 +1,8 @@
 """The camera's feedback, MAVSDK against the simulated vehicle's camera component: each photo comes back
 as CAMERA_IMAGE_CAPTURED with the camera's position, index and result (MAVSDK's capture-info stream),
 and while video records CAMERA_CAPTURE_STATUS gives the recording time; through the station's drone-link
-stage each photo reaches the pilot pages' board ("photo N taken at lat, lon") and the mission's events,
-and so do the starts and stops of recording."""
+stage each photo reaches the pilot pages' board ("photo N taken at lat, lon", or "photo N failed" when
+the capture fails) and the mission's events, and so do the starts and stops of recording."""
 from __future__ import annotations
 
 import asyncio
@@ -72,6 +72,13 @@ def test_the_station_tells_every_pilot_page_and_records_the_photo_in_the_mission
         h = r.sim.home
         assert taken.ok and taken.message.startswith(f"photo 1 taken at {h.latitude_deg:.6f}, {h.longitude_deg:.6f}")
         assert taken in board().results("pilot@10.0.0.9")  # any pilot page shows it, not only the sender's
+        r.sim.faults.photos_fail = True  # a full card: the command is accepted, the capture fails
+        r.intent("photo")
+        wait_until(lambda: any(x.intent == "photo_taken" and not x.ok for x in board().results()),
+                   "the failed photo on the board", 20)
+        failed = next(x for x in board().results() if x.intent == "photo_taken" and not x.ok)
+        assert failed.message.startswith("photo 2 failed (camera at ")
+        r.sim.faults.photos_fail = False
         r.intent("video_start")
         wait_until(lambda: board().capture is not None and board().capture.recording, "recording on the board", 20)
         r.intent("video_stop")
@@ -85,7 +92,8 @@ def test_the_station_tells_every_pilot_page_and_records_the_photo_in_the_mission
     details = [label for _, label in events]
     assert any(d.startswith("photo: photo 1 taken at ") for d in details), details
     assert any(d.startswith("video: recording video 0:0") for d in details), details
-    assert any(d.startswith("video: not recording video (photos taken: 1)") for d in details), details
+    assert any(d.startswith("photo: photo 2 failed") for d in details), details
+    assert any(d.startswith("video: not recording video (photos taken: 2)") for d in details), details
 
 
 def test_another_ground_station_gets_a_missed_photo_again_and_the_status_stream_it_asks_for():

@@ -161,7 +161,7 @@ async def _camera_feedback(station: "Station", link) -> None:
             log.info("camera: %s", ev.describe())
         elif isinstance(ev, CaptureStatus):
             b.set_capture(ev)
-            if ev.recording != recording:
+            if ev.recording != recording:  # starts and stops only: the status comes every second
                 station.bus.publish("camera", ev)
             recording = ev.recording
 

@@ -27,8 +27,9 @@ class CameraComponent:
         q = euler_to_q(0.0, math.radians(self.g_pitch), math.radians(self.yaw + self.g_yaw))
         msg = self._camera.mav.camera_image_captured_encode(
             self._boot_ms(), int(time.time() * 1e6), 0, int(p.latitude_deg * 1e7), int(p.longitude_deg * 1e7),
-            int(p.absolute_altitude_m * 1000), int(self.u * 1000), q, self.image_index - 1, 1,
-            f"sim://photo/{self.image_index:05d}.jpg".encode())
+            int(p.absolute_altitude_m * 1000), int(self.u * 1000), q, self.image_index - 1,
+            0 if self.faults.photos_fail else 1,
+            b"" if self.faults.photos_fail else f"sim://photo/{self.image_index:05d}.jpg".encode())
         self.photos.append(msg)
         self._send(self._camera, msg)
 

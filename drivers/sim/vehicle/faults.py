@@ -43,3 +43,4 @@ class Faults:
     heartbeats_until_s: float = 0.0  # monotonic time until which the autopilot sends no heartbeat
     gps_lost: bool = False
     battery_pct: float | None = None  # forced state of charge (low battery)
+    photos_fail: bool = False  # the camera accepts IMAGE_START_CAPTURE but the capture fails (a full card)
