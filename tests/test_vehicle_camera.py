@@ -47,7 +47,8 @@ def test_a_photo_comes_back_with_where_it_was_taken_and_video_with_its_recording
     assert photo.latitude_deg == pytest.approx(where.latitude_deg, abs=2e-6)
     assert photo.longitude_deg == pytest.approx(where.longitude_deg, abs=2e-6)
     assert photo.relative_altitude_m == pytest.approx(6.0, abs=0.6)
-    assert re.fullmatch(rf"photo {photo.index + 1} taken at 47\.39\d+, 8\.54\d+ \(\d\.\d m above home\)", photo.describe())
+    assert re.fullmatch(rf"photo {photo.index + 1} taken at 47\.39\d+, 8\.54\d+ \(\d\.\d m above home\)",
+                        photo.describe())
 
     pair.run(pair.link.start_video())
     wait_until(lambda: any(isinstance(e, CaptureStatus) and e.recording and e.recording_time_s >= 2.0 for e in events),
