@@ -260,8 +260,13 @@ def test_pilot_without_control_and_supervisor_cannot_command(running, ctx, caplo
     sim, st = sim_of(running), running.station
     holder = vehicle_tab(running, ctx)
     second = B.open_page(ctx, st.ctx.web["pilot"].url)
+    second.set_default_timeout(60_000)  # as vehicle_tab: two shared cores under others' load
     second.locator("[data-aerotag=control]", has_text="read-only").wait_for(timeout=90_000)
-    second.get_by_role("tab", name="Vehicle").click()
+    try:
+        second.get_by_role("tab", name="Vehicle").click(timeout=90_000)
+    except Exception:
+        second.screenshot(path=str(ARTIFACTS / "browser_vehicle_second_failed.png"))
+        raise
     for name in ("Set mode", "Change altitude", "Set speed", "Take photo", "Upload plan's geofence"):
         assert second.get_by_role("button", name=name, exact=True).is_disabled(), name
     n0, mode = len(sim.commands_seen), sim.flight_mode
