@@ -1,7 +1,8 @@
 """What a pilot does beyond arm/take off/land, through MAVSDK: flight modes by name (PX4 and
-ArduPilot), speed and altitude changes, parameters (the param plugin), geofence and rally points
-(the geofence and mission-raw plugins), manual control (MANUAL_CONTROL through the manual-control
-plugin). A mixin of `MavsdkVehicle` (it relies on its `_do`, `_system`, `_plugins`, `_s`).
+ArduPilot), speed and altitude changes, the current mission item, the camera's feedback (photos
+taken, recording status), parameters (the param plugin), geofence and rally points (the geofence and
+mission-raw plugins), manual control (MANUAL_CONTROL through the manual-control plugin). A mixin of
+`MavsdkVehicle` (it relies on its `_do`, `_system`, `_plugins`, `_s`, `_follow`, `_camera_ident`).
 
 Flight modes go as MAV_CMD_DO_SET_MODE through MAVSDK's mavlink-direct plugin (MAVSDK's action
 plugin only knows its own handful of modes), to the component whose heartbeat named the autopilot,
@@ -9,17 +10,25 @@ and the COMMAND_ACK's result decides: anything but ACCEPTED is a `CommandDenied`
 """
 from __future__ import annotations
 
+import asyncio
 import json
+import logging
 import time
+from collections.abc import AsyncIterator
 
 from drivers import flight_modes
 from drivers.geofence import FenceCircle, FencePolygon, Geofence, RallyPoint
 from drivers.params_file import ParamValue
-from drivers.vehicle import CommandDenied, NotConnected, VehicleError
+from drivers.vehicle import CaptureStatus, CommandDenied, CommandTimeout, NotConnected, PhotoTaken, VehicleError
+
+log = logging.getLogger("drivers.mavsdk_pilot")
 
 _MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                5: "IN_PROGRESS", 6: "CANCELLED"}
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_REQUEST_MESSAGE, MSG_CAMERA_CAPTURE_STATUS = 512, 262
+MISSION_TYPE_RALLY = 2
+RALLY_ACK_S = 1.5  # per try; MAVSDK's mission protocol waits about as long
 MANUAL_STALE_S = 0.5  # the vehicle holds when sticks stop coming for this long (PX4's COM_RC_LOSS_T)
 
 
@@ -28,6 +37,8 @@ class PilotCommands:
 
     _autopilot_type: int | None = None
     _manual_started = False
+    _video_on = False  # between a start_video and a stop_video the camera accepted
+    _capture_status_due = False  # ask for the capture status now (after a start/stop)
 
     # ---------------------------------------------------------------- flight modes
 
@@ -82,6 +93,78 @@ class PilotCommands:
             raise VehicleError("set altitude: the vehicle is not flying (take off first)")
         await self.goto(pos.latitude_deg, pos.longitude_deg, home.absolute_altitude_m + alt, float("nan"))
 
+    # ---------------------------------------------------------------- missions
+
+    async def set_mission_current(self, seq: int) -> None:
+        """Fly on from item `seq` of the mission on board (MISSION_SET_CURRENT, MAVSDK's MissionRaw),
+        e.g. after a re-upload, which starts a mission over from its first item."""
+        seq = int(seq)
+        if seq < 0:
+            raise VehicleError(f"set current mission item: {seq} is not an item index")
+        await self._do(f"set current mission item {seq}",
+                       lambda: self._plugins["mission"].set_current_mission_item(seq))
+
+    # ---------------------------------------------------------------- camera feedback
+
+    async def camera_events(self) -> AsyncIterator[PhotoTaken | CaptureStatus]:
+        """What the camera says: each photo it took (MAVSDK's capture-info stream, from
+        CAMERA_IMAGE_CAPTURED) and its capture status (CAMERA_CAPTURE_STATUS), asked for once a second
+        while video records and once after each start/stop (a camera sends it only when asked)."""
+        q: asyncio.Queue = asyncio.Queue(maxsize=200)
+
+        def put(ev) -> None:
+            if not q.full():
+                q.put_nowait(ev)
+
+        def photos():
+            return self._plugins["camera"].subscribe_capture_info()
+
+        def on_photo(c) -> None:
+            p = c.position
+            put(PhotoTaken(int(c.index), p.latitude_deg, p.longitude_deg, p.absolute_altitude_m,
+                           p.relative_altitude_m, bool(c.is_success), int(c.time_utc_us), c.file_url))
+
+        def capture_statuses():
+            return self._direct().subscribe_message("CAMERA_CAPTURE_STATUS")
+
+        def on_status(m) -> None:
+            f = json.loads(m.fields_json or "{}")
+            put(CaptureStatus(int(f.get("video_status", 0)) == 1, float(f.get("recording_time_ms", 0)) / 1000.0,
+                              int(f.get("image_count", 0))))
+
+        tasks = [asyncio.ensure_future(self._follow(photos, on_photo)),
+                 asyncio.ensure_future(self._follow(capture_statuses, on_status)),
+                 asyncio.ensure_future(self._ask_capture_status())]
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            for t in tasks:
+                t.cancel()
+
+    async def _ask_capture_status(self, period_s: float = 1.0) -> None:
+        """REQUEST_MESSAGE(CAMERA_CAPTURE_STATUS) to the camera, sent without waiting for its ack: the
+        answer is the message itself, and a lost one is asked again a second later."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        last = 0.0
+        while True:
+            await asyncio.sleep(0.1)
+            now = time.monotonic()
+            if not (self._capture_status_due or (self._video_on and now - last >= period_s)):
+                continue
+            self._capture_status_due, last = False, now
+            try:
+                cid = await self._camera_ident()
+                sysid = (self._autopilot_id or (1, 1))[0]
+                fields = {"target_system": sysid, "target_component": cid, "command": MAV_CMD_REQUEST_MESSAGE,
+                          "confirmation": 0, "param1": MSG_CAMERA_CAPTURE_STATUS,
+                          **{f"param{i}": 0.0 for i in range(2, 8)}}
+                msg = MavlinkMessage("COMMAND_LONG", 0, 0, sysid, cid, json.dumps(fields))
+                await self._do("camera capture status", lambda: self._direct().send_message(msg))
+            except VehicleError as e:
+                log.debug("capture status not asked: %s", e)
+
     # ---------------------------------------------------------------- parameters
 
     async def list_params(self) -> dict[str, ParamValue]:
@@ -130,6 +213,44 @@ class PilotCommands:
                          for i, r in enumerate(fence.rally)]
                 await self._do("upload rally points", lambda: self._plugins["mission"].upload_rally_points(items),
                                timeout_s=self.mission_timeout_s)
+            else:  # none left on board either: RTL would still fly to them
+                await self._clear_rally_points()
+
+    async def _clear_rally_points(self) -> None:
+        """MISSION_CLEAR_ALL for the RALLY type until its MISSION_ACK (MAVSDK uploads no empty list)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        direct = self._direct()
+        sysid, comp = self._autopilot_id or (1, 1)
+        msg = MavlinkMessage("MISSION_CLEAR_ALL", 0, 0, sysid, comp, json.dumps(
+            {"target_system": sysid, "target_component": comp, "mission_type": MISSION_TYPE_RALLY}))
+
+        async def ack() -> int:
+            async for m in direct.subscribe_message("MISSION_ACK"):
+                f = json.loads(m.fields_json or "{}")
+                if int(f.get("mission_type", -1)) == MISSION_TYPE_RALLY:
+                    return int(f.get("type", -1))
+
+        for _ in range(3):  # a lost message or ack: the mission protocol's retries
+            waiter = asyncio.ensure_future(ack())
+            try:
+                await asyncio.sleep(0)  # subscribed before the request goes out
+                await self._do("clear rally points", lambda: direct.send_message(msg))
+                result = await asyncio.wait_for(waiter, RALLY_ACK_S)
+            except asyncio.TimeoutError:
+                continue
+            finally:
+                waiter.cancel()
+            if result != 0:
+                raise CommandDenied(f"clear rally points: refused by the vehicle (MAV_MISSION_RESULT {result})")
+            return
+        raise CommandTimeout(f"clear rally points: no MISSION_ACK from the vehicle in {3 * RALLY_ACK_S:.0f} s")
+
+    def _direct(self):
+        if "direct" not in self._plugins and self._system is not None:
+            from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+            self._plugins["direct"] = MavlinkDirectAsync(self._system)
+        return self._plugins["direct"]
 
     async def download_geofence(self) -> Geofence:
         self._geofence_plugin()
