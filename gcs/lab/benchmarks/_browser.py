@@ -82,10 +82,11 @@ def browser(viewport: tuple[int, int] = (1600, 900), *, ignore_https_errors: boo
         shutil.rmtree(user_dir, ignore_errors=True)
 
 
-def open_page(ctx, url: str, *, ready_text: str = "Select person", timeout_ms: int = 60_000):
+def open_page(ctx, url: str, *, ready_text: str = "Select person", timeout_ms: int = 180_000):
     page = ctx.new_page()
     page.add_init_script(FRAME_PROBE_JS)
     page.goto(url)
+    # the panels come after the page's first 3D render, which software WebGL on a loaded machine can take minutes for
     page.wait_for_selector(f"text={ready_text}", timeout=timeout_ms)
     # viser's "software WebGL" notice is expected here (no GPU) and would sit over the panels' tabs
     page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")
