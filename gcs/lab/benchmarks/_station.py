@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from drivers.sim.vehicle import SimVehicle
     from gcs.station import Station
 
 
@@ -60,3 +61,33 @@ class StationThread:
             except RuntimeError:  # the loop has closed: the station stopped by itself
                 pass
         self._thread.join(timeout=60)
+
+
+def run_with_sim_vehicle(name: str, cfg: dict, body: Callable[[StationThread, "SimVehicle"], int], *,
+                         prepare: Callable[["SimVehicle"], None] | None = None) -> int:
+    """The browser benchmarks' set-up: the simulated vehicle over MAVSDK/UDP, the station with its web
+    views on free ports, `body(st, sim)` once the station is connected; the exit code is body's (2
+    without chromium, 1 when the station did not come up). `prepare(sim)` runs before the station."""
+    import copy
+
+    from drivers.sim.vehicle import SimVehicle
+    from gcs.bootstrap import bootstrap
+    from gcs.lab.benchmarks import _browser as B
+
+    if not B.chromium_available():
+        print(f"{name}: needs Debian chromium at /usr/bin/chromium (make sysdeps)")
+        return 2
+    cfg = copy.deepcopy(cfg)
+    cfg["web"]["port"] = cfg["web"]["supervisor_port"] = 0
+    sim = SimVehicle("udpin://127.0.0.1:0").start()
+    cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{sim.port}"
+    try:
+        if prepare is not None:
+            prepare(sim)
+        with StationThread(lambda: bootstrap(cfg, sim=sim, web=True), run_s=3600) as st:
+            if not st.wait(lambda s: s.ctx.web is not None and s.state.vehicle.connected):
+                print(f"{name}: the station did not start{f' ({st.error!r})' if st.error else ''}")
+                return 1
+            return body(st, sim)
+    finally:
+        sim.stop()

@@ -5,12 +5,11 @@ machine clock). Goal: median <= 200 ms."""
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 import time
 
-from gcs.lab.benchmarks._station import StationThread
+from gcs.lab.benchmarks._station import run_with_sim_vehicle
 
 BUTTONS = (("Take photo", 2000), ("Set speed", 178))  # (button, the MAVLink command it sends)
 CLICK_PROBE_JS = """window.__clicks = []; document.addEventListener('click', e => {
@@ -32,34 +31,21 @@ def _percentile(x: list[float], q: float) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.sim.vehicle import SimVehicle
-    from gcs.bootstrap import bootstrap
-    from gcs.lab.benchmarks import _browser as B
-
-    if not B.chromium_available():
-        print("click-to-vehicle: needs Debian chromium at /usr/bin/chromium (make sysdeps)")
-        return 2
-    cfg = copy.deepcopy(args.cfg)
-    cfg["web"]["port"] = cfg["web"]["supervisor_port"] = 0
-    sim = SimVehicle("udpin://127.0.0.1:0").start()
-    cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{sim.port}"
     arrived: list[tuple[int, float]] = []
-    on_command = sim.MESSAGES["COMMAND_LONG"]
 
-    def timed_command(vehicle, m):  # the vehicle's receive path: stamp each command as it arrives
-        arrived.append((m.command, time.time() * 1000.0))
-        on_command(vehicle, m)
+    def time_commands(sim) -> None:
+        on_command = sim.MESSAGES["COMMAND_LONG"]
 
-    # the vehicle routes messages by its table: this instance's table times the commands on their way in
-    sim.MESSAGES = {**sim.MESSAGES, "COMMAND_LONG": timed_command, "COMMAND_INT": timed_command}
-    try:
-        with StationThread(lambda: bootstrap(cfg, sim=sim, web=True), run_s=3600) as st:
-            if not st.wait(lambda s: s.ctx.web is not None and s.state.vehicle.connected):
-                print(f"click-to-vehicle: the station did not start{f' ({st.error!r})' if st.error else ''}")
-                return 1
-            return _clicks(args, st.station.ctx.web["pilot"].url, arrived)
-    finally:
-        sim.stop()
+        def timed_command(vehicle, m):  # the vehicle's receive path: stamp each command as it arrives
+            arrived.append((m.command, time.time() * 1000.0))
+            on_command(vehicle, m)
+
+        # the vehicle routes messages by its table: this instance's table times the commands on their way in
+        sim.MESSAGES = {**sim.MESSAGES, "COMMAND_LONG": timed_command, "COMMAND_INT": timed_command}
+
+    return run_with_sim_vehicle("click-to-vehicle", args.cfg,
+                                lambda st, sim: _clicks(args, st.station.ctx.web["pilot"].url, arrived),
+                                prepare=time_commands)
 
 
 def _clicks(args: argparse.Namespace, url: str, arrived: list[tuple[int, float]]) -> int:

@@ -8,12 +8,11 @@ Goal: 20-50 Hz at the vehicle."""
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 import time
 
-from gcs.lab.benchmarks._station import StationThread
+from gcs.lab.benchmarks._station import run_with_sim_vehicle
 
 PAD_JS = """window.__sent = [];
 Object.defineProperty(navigator, 'getGamepads', {configurable: true, value: () => [{
@@ -44,25 +43,8 @@ def _rates(times: list[float]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.sim.vehicle import SimVehicle
-    from gcs.bootstrap import bootstrap
-    from gcs.lab.benchmarks import _browser as B
-
-    if not B.chromium_available():
-        print("gamepad-rate: needs Debian chromium at /usr/bin/chromium (make sysdeps)")
-        return 2
-    cfg = copy.deepcopy(args.cfg)
-    cfg["web"]["port"] = cfg["web"]["supervisor_port"] = 0
-    sim = SimVehicle("udpin://127.0.0.1:0").start()
-    cfg["vehicle"]["connect"] = f"udpout://127.0.0.1:{sim.port}"
-    try:
-        with StationThread(lambda: bootstrap(cfg, sim=sim, web=True), run_s=3600) as st:
-            if not st.wait(lambda s: s.ctx.web is not None and s.state.vehicle.connected):
-                print(f"gamepad-rate: the station did not start{f' ({st.error!r})' if st.error else ''}")
-                return 1
-            return _hold_forward(args, st.station.ctx.web["pilot"], sim)
-    finally:
-        sim.stop()
+    return run_with_sim_vehicle("gamepad-rate", args.cfg,
+                                lambda st, sim: _hold_forward(args, st.station.ctx.web["pilot"], sim))
 
 
 def _hold_forward(args: argparse.Namespace, view, sim) -> int:
