@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+from contextlib import contextmanager
 
 from drivers.mavsdk_vehicle import MavsdkVehicle
 from drivers.sim.vehicle import SimVehicle, geo_to_enu
@@ -79,3 +80,25 @@ def take_off(v: Pair, alt: float, *, within_m: float = 0.4) -> None:
     v.run(v.link.takeoff(alt))
     wait_until(lambda: v.state.relative_altitude_m > alt - within_m and v.state.flight_mode == "HOLD",
                f"hovering at {alt} m", show=lambda: v.state)
+
+
+@contextmanager
+def web_station_on_sim_vehicle():
+    """The station built as `gcs fly` builds it, with both web views on free ports, over MAVSDK/UDP to
+    a simulated vehicle (FAST), on its own thread: yields the running ui_synthetic.StationThread once
+    the station is connected and knows home."""
+    import ui_synthetic as syn
+    from gcs.bootstrap import bootstrap
+    from gcs.config import load_config
+
+    sim = SimVehicle("udpin://127.0.0.1:0", params=FAST).start()
+    cfg = load_config(None, ["web.port=0", "web.supervisor_port=0"])
+    link = MavsdkVehicle(f"udpout://127.0.0.1:{sim.port}")
+    st = syn.StationThread(bootstrap(cfg, vehicle=link, sim=sim, web=True)).start()
+    try:
+        wait_until(lambda: st.station.state.vehicle.connected and st.station.state.vehicle.home is not None,
+                   "the station connected to the vehicle", 30.0)
+        yield st
+    finally:
+        st.stop()
+        sim.stop()

@@ -16,12 +16,8 @@ from pathlib import Path
 
 import pytest
 
-import ui_synthetic as syn
-from _vehicle_harness import FAST, wait_until
-from drivers.mavsdk_vehicle import MavsdkVehicle
+from _vehicle_harness import wait_until, web_station_on_sim_vehicle
 from drivers.sim.vehicle import SimVehicle
-from gcs.bootstrap import bootstrap
-from gcs.config import load_config
 from gcs.lab.benchmarks import _browser as B
 
 pytestmark = [pytest.mark.browser,
@@ -47,15 +43,8 @@ HIDE_JS = """(hidden) => {
 
 @pytest.fixture(scope="module")
 def running():
-    sim = SimVehicle("udpin://127.0.0.1:0", params=FAST).start()
-    cfg = load_config(None, ["web.port=0", "web.supervisor_port=0"])
-    link = MavsdkVehicle(f"udpout://127.0.0.1:{sim.port}")
-    st = syn.StationThread(bootstrap(cfg, vehicle=link, sim=sim, web=True)).start()
-    wait_until(lambda: st.station.state.vehicle.connected and st.station.state.vehicle.home is not None,
-               "the station connected to the vehicle", 30.0)
-    yield st
-    st.stop()
-    sim.stop()
+    with web_station_on_sim_vehicle() as st:
+        yield st
 
 
 @pytest.fixture(scope="module")
