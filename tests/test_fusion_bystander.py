@@ -19,18 +19,6 @@ def test_bad_options_are_refused_with_their_name():
             make_matcher("bystander", **kw)
 
 
-def test_bad_input_is_refused_and_the_matcher_goes_on():
-    m = make_matcher("bystander")
-    m.add_watch(WatchObs(0.0, "w1", "stand"))
-    with pytest.raises(ValueError, match="posture"):
-        m.add_watch(WatchObs(0.5, "w1", "run"))
-    m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand")])
-    with pytest.raises(ValueError, match="time order"):
-        m.add_video_step(0.5, [VideoObs(0.5, "v1", "stand")])
-    tags = m.add_video_step(3.0, [VideoObs(3.0, "v1", "walk")])
-    assert set(tags) == {"v1"}
-
-
 def _walk_of_many(seed: int, n_watches: int, steps: int):
     """A watchless track and n unrelated watches, everyone holding postures 10-30 s, 15 % errors."""
     _, video, watch = _people(seed, n_watches + 1, steps)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from fusion.identity import VideoObs, WatchObs, make_matcher
+from fusion.identity import WatchObs, make_matcher
 from fusion.identity_family import FAMILY, persistent_postures, run_errors
 from fusion.identity_sim import SimSetting, run_matcher, score, simulate
 from fusion.types import POSTURES
@@ -51,20 +51,6 @@ def test_error_runs_keep_the_rate_and_come_in_runs():
 def test_unknown_method_names_the_valid_ones():
     with pytest.raises(ValueError, match="calibrated"):
         make_matcher("calibrate")
-
-
-def test_bad_input_is_refused_and_the_matcher_goes_on():
-    m = make_matcher("calibrated")
-    m.add_watch(WatchObs(0.0, "w1", "stand"))
-    with pytest.raises(ValueError, match="posture"):
-        m.add_watch(WatchObs(0.5, "w1", "run"))
-    m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand")])
-    with pytest.raises(ValueError, match="time order"):
-        m.add_video_step(0.5, [VideoObs(0.5, "v1", "stand")])
-    with pytest.raises(ValueError, match="probs"):
-        m.add_video_step(2.0, [VideoObs(2.0, "v1", "stand", probs=(1.0, -1.0, 0.0, 0.0))])
-    tags = m.add_video_step(3.0, [VideoObs(3.0, "v1", "walk")])
-    assert set(tags) == {"v1"}
 
 
 def _setting(**kw) -> SimSetting:

@@ -126,18 +126,23 @@ def test_confidence_rises_with_evidence():
     assert np.mean(late) > np.mean(early) and np.mean(late) > 0.8
 
 
-def test_bad_observations_are_rejected_clearly():
-    m = make_matcher("aerotag")
+@pytest.mark.parametrize("method", list(METHODS))
+def test_bad_observations_are_rejected_clearly_and_the_matcher_goes_on(method):
+    m = make_matcher(method)
+    m.add_watch(WatchObs(0.0, "w1", "stand"))
     with pytest.raises(ValueError, match="posture 'run'"):
-        m.add_watch(WatchObs(0.0, "w1", "run"))
+        m.add_watch(WatchObs(0.5, "w1", "run"))
     with pytest.raises(ValueError, match="probs"):
-        m.add_video_step(0.0, [VideoObs(0.0, "v1", "walk", (0.5, 0.5))])
+        m.add_video_step(1.0, [VideoObs(1.0, "v1", "walk", (0.5, 0.5))])
+    with pytest.raises(ValueError, match="probs"):
+        m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand", probs=(1.0, -1.0, 0.0, 0.0))])
     with pytest.raises(ValueError, match="twice"):
-        m.add_video_step(0.0, [VideoObs(0.0, "v1", "walk"), VideoObs(0.0, "v1", "stand")])
-    m.add_video_step(5.0, [VideoObs(5.0, "v1", "walk")])
+        m.add_video_step(1.0, [VideoObs(1.0, "v1", "walk"), VideoObs(1.0, "v1", "stand")])
+    m.add_video_step(2.0, [VideoObs(2.0, "v1", "stand")])
     with pytest.raises(ValueError, match="time order"):
-        m.add_video_step(4.0, [VideoObs(4.0, "v1", "walk")])
-    assert m.add_video_step(6.0, [])  == {}
+        m.add_video_step(1.5, [VideoObs(1.5, "v1", "stand")])
+    assert set(m.add_video_step(3.0, [VideoObs(3.0, "v1", "walk")])) == {"v1"}
+    assert m.add_video_step(6.0, []) == {}
 
 
 @pytest.mark.parametrize("method", list(METHODS))

@@ -82,23 +82,16 @@ def test_walking_heading_separates_two_people_with_the_same_postures():
     assert tags["v0"].watch_id == "w0" and tags["v1"].watch_id == "w1"
 
 
-def test_bad_input_is_refused_and_the_matcher_goes_on():
+def test_bad_options_and_motion_are_refused_and_the_matcher_goes_on():
+    # the checks every method shares are in test_fusion_identity; these are pairwise's own
     with pytest.raises(ValueError, match="video_error"):
         make_matcher("pairwise", video_error=0.9)
     with pytest.raises(ValueError, match="memory_s"):
         make_matcher("pairwise", memory_s=0.0)
     m = make_matcher("pairwise")
     m.add_watch(WatchObs(0.0, "w1", "stand"))
-    with pytest.raises(ValueError, match="posture"):
-        m.add_watch(WatchObs(0.5, "w1", "run"))
     with pytest.raises(ValueError, match="acc_lin"):
         m.add_watch(WatchObs(0.5, "w1", "stand", acc_lin_m_s2=float("nan")))
-    with pytest.raises(ValueError, match="probs"):
-        m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand", probs=(1.0, -1.0, 0.0, 0.0))])
-    with pytest.raises(ValueError, match="twice"):
-        m.add_video_step(1.0, [VideoObs(1.0, "v1", "stand"), VideoObs(1.0, "v1", "walk")])
     m.add_video_step(2.0, [VideoObs(2.0, "v1", "stand")])
-    with pytest.raises(ValueError, match="time order"):
-        m.add_video_step(1.5, [VideoObs(1.5, "v1", "stand")])
     tags = m.add_video_step(3.0, [VideoObs(3.0, "v1", "walk")])
     assert set(tags) == {"v1"}
