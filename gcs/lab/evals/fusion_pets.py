@@ -28,6 +28,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tracks", default=None, help="MOTChallenge tracks of vtest.avi (default: run gcs track once, cached)")
     p.add_argument("--methods", default="bystander,aerotag,pairwise,paper-posture,paper-trajectory")
     p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds")
+    p.add_argument("--video-postures", choices=("models", "speed"), default="models",
+                   help="models: MoveNet + the video posture model on each track's crops, through the "
+                        "station's PostureEngine (skeletons cached once); speed: walk/stand by ground speed")
+    p.add_argument("--watch-postures", choices=("models", "speed"), default="models",
+                   help="models: the watch posture model on simulated wrist IMU along each trajectory; "
+                        "speed: walk/stand by speed with the scenario's posture_error")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
 
@@ -61,11 +67,92 @@ def _turn_rate(t, e, n, walk_m_s: float):
     return rate
 
 
-def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
+def _trajectories(sc: dict, gt) -> dict:
+    """person -> (t s from frame 1, ground east/north m) of the ground truth's evaluated rows."""
+    import numpy as np
+
+    fps = float(sc["video"]["fps"])
+    gt = gt[gt[:, 6] != 0]
+    out = {}
+    for p in sorted({int(i) for i in gt[:, 1]}):
+        r = gt[gt[:, 1] == p]
+        r = r[np.argsort(r[:, 0])]
+        out[p] = ((r[:, 0] - 1) / fps, r[:, 7:9])
+    return out
+
+
+def _true_posture(traj, t_s: float, span_s: float) -> str | None:
+    """walk/stand by the ground truth's speed over the `span_s` before t_s, as the posture
+    training labels PETS windows (gcs.lab.posture_data); None in between or out of the track."""
+    import numpy as np
+
+    from gcs.lab.posture_data import PETS_STAND_M_S, PETS_WALK_M_S
+
+    t, en = traj
+    if t_s - span_s < t[0] - 1e-9 or t_s > t[-1] + 1e-9:
+        return None
+    a = np.array([np.interp(t_s - span_s, t, en[:, k]) for k in (0, 1)])
+    b = np.array([np.interp(t_s, t, en[:, k]) for k in (0, 1)])
+    v = float(np.hypot(*(b - a))) / span_s
+    return "walk" if v > PETS_WALK_M_S else "stand" if v < PETS_STAND_M_S else None
+
+
+def _print_posture_agreement(sc: dict, gt, events, truth, wpost) -> None:
+    """Each side's labels against walk/stand from the ground truth's speed, the video side by
+    the posture training's folds of people (fold 0 never seen by the committed video model)."""
+    import numpy as np
+
+    from fusion.identity import VideoObs
+    from gcs.lab.posture_data import PETS_TEST_FOLD, pets_fold
+
+    trajs = _trajectories(sc, gt)
+    ids = np.array(sorted(trajs))
+    fold = dict(zip(ids.tolist(), pets_fold(ids, ids).tolist()))
+
+    def line(name, pairs):
+        n = len(pairs)
+        known = [(lab, tr) for lab, tr in pairs if lab != "unknown"]
+        ok = sum(lab == tr for lab, tr in known)
+        walk = [lab for lab, tr in known if tr == "walk"]
+        stand = [lab for lab, tr in known if tr == "stand"]
+        rec = lambda xs, c: f"{100 * sum(x == c for x in xs) / len(xs):5.1f}" if xs else "    -"  # noqa: E731
+        print(f"  {name:28s} {n:6d} {100 * (n - len(known)) / max(n, 1):8.1f}% "
+              f"{100 * ok / max(len(known), 1):9.1f}%  walk R {rec(walk, 'walk')}  stand R {rec(stand, 'stand')}")
+
+    print("posture labels vs walk/stand by the ground truth's speed (ambiguous speeds left out):")
+    print(f"  {'':28s} {'labels':>6s} {'unknown':>9s} {'right':>10s}")
+    if any(isinstance(e, VideoObs) for e in events):
+        span = 2.6  # the video model's window (40 frames at 15 Hz)
+        held, seen = [], []
+        for e in events:
+            if not isinstance(e, VideoObs) or truth.get((e.t_s, e.track_id)) is None:
+                continue
+            p = truth[(e.t_s, e.track_id)]
+            tr = _true_posture(trajs[p], e.t_s, span)
+            if tr is not None:
+                (held if fold[p] == PETS_TEST_FOLD else seen).append((e.posture, tr))
+        line("video, people held out", held)
+        line("video, people in its training", seen)
+    if wpost:
+        pairs = []
+        for p, (ts, labs, _) in wpost.items():
+            for t, lab in zip(ts, labs):
+                tr = _true_posture(trajs[p], float(t), 6.0)
+                if tr is not None:
+                    pairs.append((lab, tr))
+        line("watch (simulated wrist IMU)", pairs)
+
+
+def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None, *,
+                 video_postures: dict | None = None, watch_postures: dict | None = None):
     """Events for run_matcher, truth (t, track) -> gt person or None, person -> watch or None.
 
     With `samples` (a dict), each watch's samples are also put there as station-time arrays
     (watch id -> {"t", "acc", "yaw", "head"}): what a calibration pairs with the tracks.
+    `video_postures` ((frame, track) -> (label, probs), pets_postures.video_postures) replaces the
+    video posture by ground speed; `watch_postures` (person -> emissions,
+    pets_postures.watch_postures) replaces the watch's label by speed with random errors. Either
+    way the random draws stay the same, so the other fields do not change with the source.
     """
     import cv2
     import numpy as np
@@ -74,6 +161,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
     from fusion.ground import apply_homography
     from fusion.identity import VideoObs, WatchObs
     from fusion.types import POSTURES
+    from gcs.lab.evals import pets_postures
 
     fps = float(sc["video"]["fps"])
     ws, vp = sc["watches"], sc["video_posture"]
@@ -88,7 +176,8 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
     person_watch = {p: None for p in people}
     events: list[tuple[float, int, object]] = []
 
-    def synth(watch_id: str, traj_t, traj_en, t_shift: float):
+    def synth(watch_id: str, person: int, traj_t, traj_en, t_shift: float):
+        emitted = watch_postures.get(person) if watch_postures is not None else None
         off = rng.uniform(-ws["clock_offset_s"], ws["clock_offset_s"])
         drift = rng.uniform(-ws["drift_ppm"], ws["drift_ppm"]) * 1e-6
         t_grid = np.arange(traj_t[0], traj_t[-1], 1.0 / ws["rate_hz"]) + rng.uniform(0, 1.0 / ws["rate_hz"])
@@ -111,13 +200,16 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
             label = "walk" if walking else "stand"
             if rng.random() < ws["posture_error"]:
                 label = POSTURES[(POSTURES.index(label) + int(rng.integers(1, 4))) % 4]
+            probs: tuple = ()
+            if watch_postures is not None:
+                label, probs = pets_postures.at(*emitted, t) if emitted else ("unknown", ())
             acc = abs(rng.normal(1.5, 0.4)) if walking else abs(rng.normal(0.15, 0.1))
             hd = (heading + rng.normal(0, ws["heading_noise_deg"]) + compass_off) % 360
             t_station = t + t_shift
             yaw = float(turn[k] + bias + rng_yaw.normal(0, ws.get("yaw_noise_deg_s", 0.0) if walking
                                                         else ws.get("yaw_still_noise_deg_s", 0.0)))
             events.append((t_station, 0, WatchObs(round(t_station * (1 + drift) + off, 4), watch_id, label,
-                                                  acc_lin_m_s2=float(acc), heading_deg=float(hd),
+                                                  probs, acc_lin_m_s2=float(acc), heading_deg=float(hd),
                                                   yaw_rate_deg_s=yaw)))
             if keep is not None:
                 keep["t"].append(t_station)
@@ -125,19 +217,15 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
                 keep["yaw"].append(yaw)
                 keep["head"].append(float(hd))
 
-    trajs = {}
-    for p in people:
-        r = gt[gt[:, 1] == p]
-        r = r[np.argsort(r[:, 0])]
-        trajs[p] = ((r[:, 0] - 1) / fps, r[:, 7:9])
+    trajs = _trajectories(sc, gt)
     for k, p in enumerate(wearers):
         person_watch[p] = f"w{k:02d}"
-        synth(f"w{k:02d}", *trajs[p], 0.0)
+        synth(f"w{k:02d}", p, *trajs[p], 0.0)
     others = [p for p in people if len(trajs[p][0]) > 20]
     for k in range(int(ws["absent"])):  # someone's real walk, replayed at another time: nobody in view
         p = others[int(rng.integers(len(others)))]
         t, en = trajs[p]
-        synth(f"x{k:02d}", t, en + rng.uniform(-30, 30, 2), float(rng.uniform(-40, 40)))
+        synth(f"x{k:02d}", p, t, en + rng.uniform(-30, 30, 2), float(rng.uniform(-40, 40)))
     # --- video: tracks, their ground positions and speed postures, and the person each follows
     truth: dict[tuple[float, str], int | None] = {}
     hist: dict[str, list[tuple[float, float, float]]] = {}
@@ -159,8 +247,10 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None):
             old = [x for x in hh if x[0] >= t - vp["span_s"] - 1e-9]
             speed = (math.hypot(old[-1][1] - old[0][1], old[-1][2] - old[0][2]) / (old[-1][0] - old[0][0])
                      if len(old) > 1 and old[-1][0] > old[0][0] else 0.0)
-            posture = "walk" if speed > vp["walk_m_s"] else "stand"
-            o = VideoObs(t, tid, posture, en_m=(float(en[i, 0]), float(en[i, 1])) if np.isfinite(en[i]).all() else None)
+            posture, probs = ("walk" if speed > vp["walk_m_s"] else "stand"), ()
+            if video_postures is not None:
+                posture, probs = video_postures.get((int(f), tid), ("unknown", ()))
+            o = VideoObs(t, tid, posture, probs, en_m=(float(en[i, 0]), float(en[i, 1])) if np.isfinite(en[i]).all() else None)
             events.append((t, 1, o))
             truth[(t, tid)] = match.get(i)
     events.sort(key=lambda x: (x[0], x[1]))
@@ -208,10 +298,35 @@ def run(args: argparse.Namespace) -> int:
     tracks = _load_mot(tracks_path)
     print(f"PETS09-S2L1: {len(np.unique(gt[:, 1]))} people in the ground truth, "
           f"{len(np.unique(tracks[:, 1]))} track ids from {tracks_path.name}")
-    print("MOTA % (in brackets: % of the watchless people's observations given a watch)")
-    print(f"{'seed':>4s} {'watches':>7s} " + " ".join(f"{m:>17s}" for m in methods))
-    for seed in [int(s) for s in args.seeds.split(",")]:
-        events, truth, person_watch = build_stream(sc, gt, tracks, seed)
+    vpost = None
+    if args.video_postures == "models":
+        from gcs.lab.evals import pets_postures
+
+        try:
+            kp, info = pets_postures.track_keypoints(vtest_avi(), tracks)
+        except DataError as e:
+            print(f"gcs eval fusion-pets: {e}")
+            return 1
+        if not info["cached"]:
+            print(f"  pose: {info['crops']} crops, {info['cpu_ms_per_crop']:.1f} CPU-ms per crop (one thread)")
+        vpost = pets_postures.video_postures(tracks, kp, float(sc["video"]["fps"]))
+    print(f"postures: video {args.video_postures}, watch {args.watch_postures}")
+    header = ["% of video observations right (in brackets: % of the watchless people's observations "
+              "given a watch)", f"{'seed':>4s} {'watches':>7s} " + " ".join(f"{m:>17s}" for m in methods)]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    for seed in seeds:
+        wpost = None
+        if args.watch_postures == "models":
+            from gcs.lab.evals import pets_postures
+
+            wpost = pets_postures.watch_postures(_trajectories(sc, gt), walk_m_s=sc["video_posture"]["walk_m_s"],
+                                                 seed=seed)
+        events, truth, person_watch = build_stream(sc, gt, tracks, seed, video_postures=vpost,
+                                                   watch_postures=wpost)
+        if seed == seeds[0]:
+            if vpost is not None or wpost is not None:
+                _print_posture_agreement(sc, gt, events if vpost is not None else [], truth, wpost)
+            print("\n".join(header))
         cells = []
         for m in methods:
             tags = run_matcher(m, events)
