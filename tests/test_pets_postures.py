@@ -8,7 +8,7 @@ import pytest
 from drivers.datasets import PETS_GT, vtest_avi
 from drivers.sim.scenario import SCENARIO_DIR
 from fusion.identity import VideoObs, WatchObs
-from gcs.lab.evals import pets_postures
+from gcs.lab.evals import _pets_postures as pets_postures
 from gcs.lab.evals.fusion_pets import build_stream
 
 FRAMES = 40  # 5.7 s at 7 fps: two full video windows of the posture model (2.6 s each)

@@ -13,6 +13,12 @@ Runs `gcs demo --headless --duration D` (the real command, in this process) once
   ground m        the people's ground positions (their truth boxes' foot points through the frame's
                   camera pose) against the world's: median / p95 (gcs/stages/sim_truth.py)
   CPU             process CPU seconds per wall second (cores used), and the load average
+  postures        estimates the posture stage emitted (JSON `posture_emitted`)
+
+What the fuser is fed is the station's own chain in both modes: the tracks' skeletons (MoveNet on
+the rendered frames, or the simulated perception's) and the watches' simulated IMU over Zenoh go
+through the posture stage (fusion.posture_engine with the committed posture models); the fusion
+stage reads only its emissions (bus "posture"). No true posture reaches it.
 
 Everything (world rendering + H.264, Zenoh, the station) runs in one process, as the demo does, so
 the CPU figure is the demo's whole cost. On a shared machine wall rates mean little: compare CPU.
@@ -100,6 +106,8 @@ def _one(cfg_args: list[str], mode: str, args: argparse.Namespace, pose: str = "
             "video_fps_median": round(sorted(video)[len(video) // 2], 2) if video else 0.0,
             "perception_fps": round(float(perc.get("fps", 0.0)), 2), "perception_frames": perc.get("frames", 0),
             "perception_latency_s": round(float(perc.get("latency_s", 0.0)), 3),
+            # what the fuser was fed: the station's PostureEngine emissions, nothing else
+            "posture_emitted": stats.get("posture", {}).get("emitted", 0),
             "tracks": truth.get("tracks", 0), "tracks_matched": truth.get("tracks_matched", 0),
             "tags_tagged": truth.get("tags_tagged", 0), "tags_correct": truth.get("tags_correct", 0),
             "tags_wrong": truth.get("tags_wrong", 0), "accuracy": truth.get("accuracy"),
@@ -137,5 +145,6 @@ def run(args: argparse.Namespace) -> int:
               f"{str(r['correct_pairs']) + '/' + str(r['wrong_pairs']):>12} {first:>8} {r['cores_used']:>5.2f} "
               f"{r['load_avg_1m']:>5.1f} {gtxt:>16}")
         line = " ".join("-" if w["accuracy"] is None else f"{w['accuracy']:.0%}" for w in r["accuracy_windows"])
-        print(f"      accuracy per {args.window:g} s: {line or 'no tags'}")
+        print(f"      accuracy per {args.window:g} s: {line or 'no tags'}; "
+              f"{r['posture_emitted']} posture estimates fused")
     return 0 if all(r["rc"] == 0 for r in results) else 1

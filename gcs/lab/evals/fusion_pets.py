@@ -31,6 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video-postures", choices=("models", "speed"), default="models",
                    help="models: MoveNet + the video posture model on each track's crops, through the "
                         "station's PostureEngine (skeletons cached once); speed: walk/stand by ground speed")
+    p.add_argument("--video-model", choices=("held-out", "committed"), default="held-out",
+                   help="with --video-postures models: held-out: each person's labels from a video posture "
+                        "model trained without them (the committed one for fold 0, two more trained once "
+                        "and cached); committed: the station's model for everyone (it trained on 12 of "
+                        "the 19 people)")
     p.add_argument("--watch-postures", choices=("models", "speed"), default="models",
                    help="models: the watch posture model on simulated wrist IMU along each trajectory; "
                         "speed: walk/stand by speed with the scenario's posture_error")
@@ -50,6 +55,17 @@ def _iou(a, b):
     from fusion.detect import iou_matrix, xywh_to_xyxy
 
     return iou_matrix(xywh_to_xyxy(a), xywh_to_xyxy(b))
+
+
+def frame_match(tracks_f, gt_f) -> dict[int, int]:
+    """One frame's rows of tracks -> the gt person each follows (IoU >= 0.5, one-to-one)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if not len(gt_f) or not len(tracks_f):
+        return {}
+    iou = _iou(tracks_f[:, 2:6], gt_f[:, 2:6])
+    ri, ci = linear_sum_assignment(-iou)
+    return {int(r): int(gt_f[c, 1]) for r, c in zip(ri, ci) if iou[r, c] >= 0.5}
 
 
 def _turn_rate(t, e, n, walk_m_s: float):
@@ -97,9 +113,10 @@ def _true_posture(traj, t_s: float, span_s: float) -> str | None:
     return "walk" if v > PETS_WALK_M_S else "stand" if v < PETS_STAND_M_S else None
 
 
-def _print_posture_agreement(sc: dict, gt, events, truth, wpost) -> None:
+def _print_posture_agreement(sc: dict, gt, events, truth, wpost, *, all_held_out: bool) -> None:
     """Each side's labels against walk/stand from the ground truth's speed, the video side by
-    the posture training's folds of people (fold 0 never seen by the committed video model)."""
+    the posture training's folds of people (fold 0 never seen by the committed video model;
+    `all_held_out`: every person's labels came from a model that never saw them)."""
     import numpy as np
 
     from fusion.identity import VideoObs
@@ -116,11 +133,11 @@ def _print_posture_agreement(sc: dict, gt, events, truth, wpost) -> None:
         walk = [lab for lab, tr in known if tr == "walk"]
         stand = [lab for lab, tr in known if tr == "stand"]
         rec = lambda xs, c: f"{100 * sum(x == c for x in xs) / len(xs):5.1f}" if xs else "    -"  # noqa: E731
-        print(f"  {name:28s} {n:6d} {100 * (n - len(known)) / max(n, 1):8.1f}% "
+        print(f"  {name:32s} {n:6d} {100 * (n - len(known)) / max(n, 1):8.1f}% "
               f"{100 * ok / max(len(known), 1):9.1f}%  walk R {rec(walk, 'walk')}  stand R {rec(stand, 'stand')}")
 
     print("posture labels vs walk/stand by the ground truth's speed (ambiguous speeds left out):")
-    print(f"  {'':28s} {'labels':>6s} {'unknown':>9s} {'right':>10s}")
+    print(f"  {'':32s} {'labels':>6s} {'unknown':>9s} {'right':>10s}")
     if any(isinstance(e, VideoObs) for e in events):
         span = 2.6  # the video model's window (40 frames at 15 Hz)
         held, seen = [], []
@@ -131,8 +148,8 @@ def _print_posture_agreement(sc: dict, gt, events, truth, wpost) -> None:
             tr = _true_posture(trajs[p], e.t_s, span)
             if tr is not None:
                 (held if fold[p] == PETS_TEST_FOLD else seen).append((e.posture, tr))
-        line("video, people held out", held)
-        line("video, people in its training", seen)
+        line("video, fold-0 people (held out)", held)
+        line("video, folds 1-2 " + ("(held out)" if all_held_out else "(in training)"), seen)
     if wpost:
         pairs = []
         for p, (ts, labs, _) in wpost.items():
@@ -149,19 +166,17 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None, *
 
     With `samples` (a dict), each watch's samples are also put there as station-time arrays
     (watch id -> {"t", "acc", "yaw", "head"}): what a calibration pairs with the tracks.
-    `video_postures` ((frame, track) -> (label, probs), pets_postures.video_postures) replaces the
+    `video_postures` ((frame, track) -> (label, probs), _pets_postures.video_postures) replaces the
     video posture by ground speed; `watch_postures` (person -> emissions,
-    pets_postures.watch_postures) replaces the watch's label by speed with random errors. Either
+    _pets_postures.watch_postures) replaces the watch's label by speed with random errors. Either
     way the random draws stay the same, so the other fields do not change with the source.
     """
     import cv2
     import numpy as np
-    from scipy.optimize import linear_sum_assignment
-
     from fusion.ground import apply_homography
     from fusion.identity import VideoObs, WatchObs
     from fusion.types import POSTURES
-    from gcs.lab.evals import pets_postures
+    from gcs.lab.evals import _pets_postures as pets_postures
 
     fps = float(sc["video"]["fps"])
     ws, vp = sc["watches"], sc["video_posture"]
@@ -232,11 +247,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None, *
     for f in np.unique(tracks[:, 0]).astype(int):
         tr = tracks[tracks[:, 0] == f]
         g = gt[gt[:, 0] == f]
-        match = {}
-        if len(g) and len(tr):
-            iou = _iou(tr[:, 2:6], g[:, 2:6])
-            ri, ci = linear_sum_assignment(-iou)
-            match = {int(r): int(g[c, 1]) for r, c in zip(ri, ci) if iou[r, c] >= 0.5}
+        match = frame_match(tr, g)
         t = round((f - 1) / fps, 4)
         feet = np.stack([tr[:, 2] + tr[:, 4] / 2, tr[:, 3] + tr[:, 5]], axis=1)
         en = apply_homography(h, feet)
@@ -300,7 +311,7 @@ def run(args: argparse.Namespace) -> int:
           f"{len(np.unique(tracks[:, 1]))} track ids from {tracks_path.name}")
     vpost = None
     if args.video_postures == "models":
-        from gcs.lab.evals import pets_postures
+        from gcs.lab.evals import _pets_postures as pets_postures
 
         try:
             kp, info = pets_postures.track_keypoints(vtest_avi(), tracks)
@@ -308,16 +319,23 @@ def run(args: argparse.Namespace) -> int:
             print(f"gcs eval fusion-pets: {e}")
             return 1
         if not info["cached"]:
-            print(f"  pose: {info['crops']} crops, {info['cpu_ms_per_crop']:.1f} CPU-ms per crop (one thread)")
-        vpost = pets_postures.video_postures(tracks, kp, float(sc["video"]["fps"]))
-    print(f"postures: video {args.video_postures}, watch {args.watch_postures}")
+            print(f"  pose: {info['crops']} crops, {info['cpu_ms_per_crop']:.1f} CPU-ms per crop (one thread), "
+                  f"{info['wall_s']:.0f} s with decoding")
+        if args.video_model == "committed":
+            vpost = pets_postures.video_postures(tracks, kp, float(sc["video"]["fps"]))
+        else:
+            models = pets_postures.held_out_video_models()
+            vpost = pets_postures.held_out_video_postures(tracks, kp, float(sc["video"]["fps"]), gt, models)
+    print(f"postures: video {args.video_postures}"
+          + (f" ({args.video_model} video model)" if args.video_postures == "models" else "")
+          + f", watch {args.watch_postures}")
     header = ["% of video observations right (in brackets: % of the watchless people's observations "
               "given a watch)", f"{'seed':>4s} {'watches':>7s} " + " ".join(f"{m:>17s}" for m in methods)]
     seeds = [int(s) for s in args.seeds.split(",")]
     for seed in seeds:
         wpost = None
         if args.watch_postures == "models":
-            from gcs.lab.evals import pets_postures
+            from gcs.lab.evals import _pets_postures as pets_postures
 
             wpost = pets_postures.watch_postures(_trajectories(sc, gt), walk_m_s=sc["video_posture"]["walk_m_s"],
                                                  seed=seed)
@@ -325,7 +343,8 @@ def run(args: argparse.Namespace) -> int:
                                                    watch_postures=wpost)
         if seed == seeds[0]:
             if vpost is not None or wpost is not None:
-                _print_posture_agreement(sc, gt, events if vpost is not None else [], truth, wpost)
+                _print_posture_agreement(sc, gt, events if vpost is not None else [], truth, wpost,
+                                         all_held_out=args.video_model == "held-out")
             print("\n".join(header))
         cells = []
         for m in methods:

@@ -75,6 +75,7 @@ def track_keypoints(video: Path, tracks: np.ndarray, *, variant: str = "lightnin
     frames = tracks[:, 0].astype(int)
     crops, cpu = 0, 0.0
     progress(f"MoveNet {variant} on every track box of {video.name} (once; cached in {path}) ...")
+    w0 = time.monotonic()
     src = FileSource(video)
     try:
         for n, frame in enumerate(src.frames(), start=1):
@@ -93,7 +94,7 @@ def track_keypoints(video: Path, tracks: np.ndarray, *, variant: str = "lightnin
     np.savez_compressed(tmp, keypoints=kp)
     tmp.replace(path)  # another run may read the cache meanwhile: never a half-written file
     return kp, {"cached": False, "path": str(path), "crops": crops,
-                "cpu_ms_per_crop": 1e3 * cpu / max(crops, 1)}
+                "cpu_ms_per_crop": 1e3 * cpu / max(crops, 1), "wall_s": time.monotonic() - w0}
 
 
 def video_postures(tracks: np.ndarray, keypoints: np.ndarray, fps: float, *, engine=None,
@@ -214,3 +215,80 @@ def at(times: np.ndarray, labels: list, probs: list, t_s: float) -> tuple[str, t
     """The last emission at or before t_s ("unknown", () before the first)."""
     k = int(np.searchsorted(times, t_s + 1e-9, side="right")) - 1
     return (labels[k], probs[k]) if k >= 0 else ("unknown", ())
+
+
+# ---------------------------------------------------------------- video models that never saw the person
+
+def held_out_video_models(*, cache: Path | None = None, progress=print) -> dict[int, Path]:
+    """fold -> a video posture model trained without that fold's PETS09 people.
+
+    The committed model is fold 0's (`gcs train video` holds fold 0 out); folds 1 and 2 are
+    trained once with the committed model's own training settings (posture_video.json) and cached,
+    keyed by those settings and the training code."""
+    import json
+
+    from drivers.datasets import cache_dir
+    from fusion.video_posture import DEFAULT_MODEL
+    from gcs.lab.posture_data import PETS_FOLDS
+
+    cfg = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())["config"]
+    committed = int(cfg.get("real_test_fold", 0))
+    root = Path(__file__).resolve().parents[3]
+    h = hashlib.sha256(json.dumps({k: cfg[k] for k in ("seed", "frames", "rate_hz", "pca", "epochs", "lr", "batch",
+                                                       "people", "views", "low_views")}, sort_keys=True).encode())
+    for src in ("gcs/lab/training/video.py", "gcs/lab/posture_data.py", "fusion/video_posture.py"):
+        h.update(_sha256(root / src).encode())
+    out = {committed: DEFAULT_MODEL}
+    for fold in range(PETS_FOLDS):
+        if fold == committed:
+            continue
+        path = (cache or cache_dir("pets09")) / f"posture_video_fold{fold}_{h.hexdigest()[:16]}.onnx"
+        if not path.is_file():
+            progress(f"training a video posture model without PETS09 fold {fold} (once; cached in {path}) ...")
+            _train_fold(cfg, fold, path)
+        out[fold] = path
+    return out
+
+
+def _train_fold(cfg: dict, fold: int, path: Path) -> None:
+    from gcs.lab.posture_data import video_splits
+    from gcs.lab.training._common import export_onnx, limit_threads
+    from gcs.lab.training.video import fit
+
+    limit_threads(1)
+    tr, va, _ = video_splits(seed=int(cfg["seed"]), n_frames=int(cfg["frames"]), rate_hz=float(cfg["rate_hz"]),
+                             train_people=int(cfg["people"]), views=int(cfg["views"]),
+                             low_views=float(cfg["low_views"]), real_test_fold=fold)
+    model, _, k, example = fit(tr, va, pca=int(cfg["pca"]), epochs=int(cfg["epochs"]), lr=float(cfg["lr"]),
+                               batch=int(cfg["batch"]), seed=int(cfg["seed"]), quiet=True)
+    tmp = path.with_suffix(".tmp.onnx")
+    export_onnx(model, example, tmp, input_name="features",
+                metadata={"frames": str(cfg["frames"]), "rate_hz": str(int(cfg["rate_hz"])), "min_score": "0.2",
+                          "pca": str(k)})
+    tmp.replace(path)
+
+
+def held_out_video_postures(tracks: np.ndarray, keypoints: np.ndarray, fps: float, gt: np.ndarray,
+                            models: dict[int, Path]) -> dict[tuple[int, str], tuple[str, tuple]]:
+    """video_postures where each observation's label comes from the model whose training never saw
+    the person the track follows there (the ground truth says who; a false track's from the
+    committed model). Every model runs on every track, so a track's windows are the same for all."""
+    from fusion.video_posture import DEFAULT_MODEL
+    from gcs.lab.evals.fusion_pets import frame_match
+    from gcs.lab.posture_data import pets_fold
+    from gcs.stages.posture import load_engine
+
+    per_fold = {f: video_postures(tracks, keypoints, fps,
+                                  engine=load_engine({"posture": {"threads": 1, "video_model": str(p)}}))
+                for f, p in models.items()}
+    default = next(f for f, p in models.items() if p == DEFAULT_MODEL)
+    gt = gt[gt[:, 6] != 0]
+    ids = np.unique(gt[:, 1])
+    fold = dict(zip(ids.astype(int).tolist(), pets_fold(ids, ids).tolist()))
+    out = dict(per_fold[default])
+    for f in np.unique(tracks[:, 0]).astype(int):
+        tr = tracks[tracks[:, 0] == f]
+        for i, person in frame_match(tr, gt[gt[:, 0] == f]).items():
+            key = (f, f"v{int(tr[i, 1])}")
+            out[key] = per_fold[fold[person]][key]
+    return out
