@@ -4,14 +4,19 @@ missions/scenarios/pets09.toml says how. The tracks are `gcs track`'s (detector 
 once into the cache, or --tracks FILE); their foot points go to the ground through a homography fitted
 to the ground truth's own pixel/metre pairs (the PETS calibration is not shipped; this plays the role
 of the paper's ground markers). Watches are synthesised per ground-truth person from the real ground
-trajectory: compass heading = direction of travel + noise, linear acceleration by gait, posture
-walk/stand by speed with classifier errors, gyro yaw rate = the smoothed trajectory's turn rate plus
-arm-swing noise and a gyro bias (its own random stream, so the other fields do not change with it),
-each on its own offset and drifting clock; a fraction of
-people wear none, and a few watches belong to nobody in view. The video posture is walk/stand from the
-track's own ground speed (no pose model in this loop). A track's right answer is the watch of the
-ground-truth person it overlaps (IoU >= 0.5, one-to-one per frame), *unknown* for a person without a
-watch and for a false track.
+trajectory: compass heading = direction of travel + noise, linear acceleration by gait, gyro yaw
+rate = the smoothed trajectory's turn rate plus arm-swing noise and a gyro bias (its own random
+stream, so the other fields do not change with it), each on its own offset and drifting clock; a
+fraction of people wear none, and a few watches belong to nobody in view. A track's right answer is the watch of
+the ground-truth person it overlaps (IoU >= 0.5, one-to-one per frame), *unknown* for a person without
+a watch and for a false track.
+
+Postures (gcs/lab/evals/_pets_postures.py): by default what the station would see — the video side
+MoveNet on each track's crops through the station's PostureEngine and video posture model (each
+person's labels from a model trained without them, `--video-model`), the watch side the watch
+posture model on simulated wrist IMU along each person's trajectory. `--video-postures speed`:
+walk/stand from the track's ground speed; `--watch-postures speed`: walk/stand by speed with the
+scenario's `posture_error`.
 """
 from __future__ import annotations
 
