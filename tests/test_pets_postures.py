@@ -99,3 +99,17 @@ def test_build_stream_takes_the_model_postures_and_leaves_the_rest_alone(gt, wal
             assert isinstance(b, WatchObs) and b.posture == "jump" and b.probs == (0.0, 0.0, 1.0, 0.0)
             assert (b.acc_lin_m_s2, b.heading_deg, b.yaw_rate_deg_s) == (a.acc_lin_m_s2, a.heading_deg,
                                                                          a.yaw_rate_deg_s)
+
+
+def test_the_eval_names_its_posture_sources_and_refuses_others(capsys):
+    import argparse
+
+    from gcs.lab.evals import fusion_pets
+
+    p = argparse.ArgumentParser()
+    fusion_pets.add_arguments(p)
+    a = p.parse_args([])
+    assert (a.video_postures, a.watch_postures, a.video_model) == ("models", "models", "held-out")
+    with pytest.raises(SystemExit):
+        p.parse_args(["--video-postures", "truth"])
+    assert "invalid choice: 'truth'" in capsys.readouterr().err
