@@ -2,7 +2,10 @@
 
 `SortTracker.update(detections, ego_motion=None)` once per frame, in frame order:
   1. move every track by the camera's motion since the last frame (if given), then predict;
-  2. match predicted boxes to detections by IoU (Hungarian), rejecting pairs below `iou_threshold`;
+  2. match predicted boxes to detections by IoU (Hungarian), rejecting pairs below `iou_threshold`
+     and (`match_max_app` > 0) pairs whose colour descriptors (`Detection.embedding`) differ by more
+     than `match_max_app` from the mean of the track's last 10: where two people meet, their boxes
+     overlap and IoU alone hands one's id to the other, while their clothes still tell them apart;
   2b. (ByteTrack's second round, when `high_score` > `min_score`) detections scoring below
      `high_score` take no part in step 2; they may only extend confirmed tracks left unmatched, at
      IoU >= `low_iou_threshold`, and never start a track — weak detections of a person already
@@ -71,6 +74,7 @@ class SortParams:
     recover_max_app: float = 0.0  # > 0: re-find lost tracks by position + colour (step 3)
     recover_r0: float = 0.5
     recover_r1: float = 0.1
+    match_max_app: float = 0.0  # > 0: colour gate on the IoU rounds (steps 2 and 2b)
 
 
 class SortTracker:
@@ -125,8 +129,27 @@ class SortTracker:
                   ) -> tuple[list[tuple[int, int]], list[int], list[int]]:
         boxes = np.array([d.box_xyxy for d in dets]).reshape(-1, 4)
         pred = np.array([t.box_xyxy for t in self.tracks]).reshape(-1, 4)
-        cost = 1.0 - iou_matrix(pred, boxes)
+        cost = self._colour_gated(list(range(len(self.tracks))), dets, 1.0 - iou_matrix(pred, boxes))
         return linear_assignment(cost, 1.0 - self.params.iou_threshold)
+
+    def _colour_gated(self, track_idx: list[int], dets: Sequence[Detection], cost: np.ndarray) -> np.ndarray:
+        """`cost` (tracks x detections) with the pairs the colour gate rejects set to INF_COST.
+        A track or detection without a descriptor is not gated."""
+        gate = self.params.match_max_app
+        if gate <= 0 or cost.size == 0:
+            return cost
+        embs = [None if d.embedding is None else np.asarray(d.embedding, float) for d in dets]
+        cost = cost.copy()
+        for r, ti in enumerate(track_idx):
+            feats = list(self.tracks[ti].features)[-10:]
+            if not feats:
+                continue
+            m = np.mean(feats, axis=0)
+            m = m / max(float(np.linalg.norm(m)), 1e-9)
+            for c, e in enumerate(embs):
+                if e is not None and e.shape == m.shape and 1.0 - float(m @ e) > gate:
+                    cost[r, c] = INF_COST
+        return cost
 
     def _extend_with_weak(self, track_idx: list[int], weak: Sequence[Detection]) -> list[int]:
         """Step 2b: weak detections extend confirmed tracks; returns the tracks still unmatched."""
@@ -135,7 +158,8 @@ class SortTracker:
             return track_idx
         pred = np.array([self.tracks[i].box_xyxy for i in cand])
         boxes = np.array([d.box_xyxy for d in weak])
-        m, _, _ = linear_assignment(1.0 - iou_matrix(pred, boxes), 1.0 - self.params.low_iou_threshold)
+        cost = self._colour_gated(cand, weak, 1.0 - iou_matrix(pred, boxes))
+        m, _, _ = linear_assignment(cost, 1.0 - self.params.low_iou_threshold)
         for r, c in m:
             d = weak[c]
             self.tracks[cand[r]].update(self.kf, np.array(d.box_xyxy), d.score, self.frame_index,

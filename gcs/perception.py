@@ -97,8 +97,9 @@ class Perception:
         self.embedder = AppearanceEmbedder(threads=c.threads) if needs_appearance(c.tracker) else None
         self.pose = PoseEstimator(c.pose) if c.pose else None
         self.tracker = make_tracker(c.tracker, id_prefix=c.id_prefix, **c.tracker_params)
-        # SORT's lost-track recovery compares colour descriptors carried in Detection.embedding
-        self.colour = self.embedder is None and getattr(self.tracker.params, "recover_max_app", 0) > 0
+        # SORT's lost-track recovery and colour gate compare colour descriptors carried in Detection.embedding
+        self.colour = self.embedder is None and (getattr(self.tracker.params, "recover_max_app", 0) > 0
+                                                 or getattr(self.tracker.params, "match_max_app", 0) > 0)
         self._pool = ThreadPoolExecutor(max(1, c.threads), thread_name_prefix="perception")
         self.frames = 0
         self.detections = 0

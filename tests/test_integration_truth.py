@@ -45,3 +45,28 @@ def test_a_person_without_a_watch_tagged_with_one_is_wrong_and_nothing_tagged_me
     s.add_tracks(1, [track("9", (0, 0, 10, 30))])
     s.add_tags([Tag(1.0, "9", "w03", 0.95, "tagged")], now_s=1.0)
     assert s.summary()["tags_wrong"] == 1 and s.summary()["accuracy"] == 0.0
+
+
+def test_each_persons_ids_and_why_each_ended_are_reported():
+    """p1 keeps one id; p2's first id is lost while p2 stays in view and a second one takes over;
+    p3's id ends when p3 walks out of view, and a new one starts when they come back."""
+    s = TruthScore()
+    p1, p2, p3 = ("p1", "w01", (0, 0, 10, 30)), ("p2", "w02", (50, 0, 60, 30)), ("p3", None, (100, 0, 110, 30))
+    for seq in range(1, 61):
+        people = [p1, p2] + ([p3] if seq <= 20 or seq > 40 else [])
+        s.add_truth(truth(seq, *people), now_s=seq / 15)
+        tracks = [track("1", p1[2]), track("2" if seq <= 30 else "5", p2[2])]
+        if seq <= 20:
+            tracks.append(track("3", p3[2]))
+        elif seq > 40:
+            tracks.append(track("7", p3[2]))
+        s.add_tracks(seq, tracks)
+        if seq == 45:
+            s.add_tags([Tag(1.0, "1", "w01", 0.9, "tagged"), Tag(1.0, "5", "w02", 0.9, "tagged")], now_s=seq / 15)
+    out = s.summary()
+    assert out["ids_per_person"] == {"p1": 1, "p2": 2, "p3": 2}
+    ends = {r["track"]: r["end"] for r in s.track_lives()}
+    assert ends == {"1": "running", "2": "lost", "5": "running", "3": "left view", "7": "running"}
+    assert out["ends"] == {"running": 3, "lost": 1, "left view": 1}
+    # first correct tag, counted from when each person was first in view (frame 1, t = 1/15 s)
+    assert out["first_correct_after_seen_s"] == {"p1": 44 / 15, "p2": 44 / 15}

@@ -199,3 +199,35 @@ def test_tfjs_graph_patch_adds_the_attributes_tf2onnx_needs(tmp_path):
     assert nodes["d"]["attr"]["TArgs"] == {"list": {"type": ["DT_FLOAT"]}}
     assert nodes["k"]["attr"]["index_type"] == {"type": "DT_INT32"}
     assert "TArgs" not in nodes["x"].get("attr", {})
+
+
+RED, GREEN = np.eye(8)[0], np.eye(8)[3]  # two people's colour descriptors (unit vectors)
+
+
+@pytest.mark.parametrize("gate", [0.0, 0.2])
+def test_a_differently_dressed_person_stepping_into_a_track_does_not_take_its_id(gate):
+    """Two people meet: the tracked one (red) is hidden behind the other (green), who stands where
+    red was predicted. IoU alone hands red's id to green; the colour gate keeps it red's."""
+    tr = make_tracker("sort", n_init=2, max_age=10, recover_max_app=0.12, match_max_app=gate)
+    for k in range(5):
+        tr.update([det(100 + 4 * k, 200, RED), det(300, 200, GREEN)])
+    for k in range(5, 8):  # red hidden; green walks into red's predicted place
+        snaps = tr.update([det(100 + 4 * k, 200, GREEN)])
+    shown = {s.track_id for s in snaps}
+    if gate == 0.0:
+        assert "1" in shown  # the baseline the gate fixes: red's id now on green
+    else:
+        assert "1" not in shown
+        for k in range(8, 11):  # red steps out again: re-found by position and colour
+            snaps = tr.update([det(100 + 4 * k + 40, 200, RED), det(100 + 4 * k, 200, GREEN)])
+        red = [s for s in snaps if abs((s.box_xyxy[0] + s.box_xyxy[2]) / 2 - (100 + 4 * 10 + 40)) < 5]
+        assert [s.track_id for s in red] == ["1"]
+
+
+def test_the_colour_gate_ignores_tracks_and_detections_without_descriptors():
+    tr = make_tracker("sort", n_init=2, match_max_app=0.2)
+    for k in range(4):
+        snaps = tr.update([det(100 + 4 * k, 200)])  # no descriptors at all: plain IoU matching
+    assert [s.track_id for s in snaps] == ["1"]
+    snaps = tr.update([det(116, 200, GREEN)])  # the first descriptor a track meets is not gated
+    assert [s.track_id for s in snaps] == ["1"]

@@ -8,7 +8,10 @@ truth_stage
     processed frame's tracks (bus "tracks") to the people in that same frame (by sequence number,
     box IoU >= 0.3, greedy), so each track is known to be a person, and scores the matcher's tags
     (bus "tags") against the watch that person wears. `station.state.stats["truth"]` holds the score
-    (see `TruthScore.summary()`), `station.ctx.truth_score` the TruthScore itself.
+    (see `TruthScore.summary()`), `station.ctx.truth_score` the TruthScore itself. Per track it keeps
+    a life (first and last frame matched, who it was, how purely) and per person the ids they were
+    given, and why each id ended (`TruthScore.track_lives()`): where ids fragment, that says whether
+    the person was out of view, still in view but lost, or handed to somebody else.
 
 sim_perception_stage
     Instead of the CNN stack: bus "frame" (newest wins) -> drivers.sim.perception.SimPerception on
@@ -20,12 +23,13 @@ sim_perception_stage
 from __future__ import annotations
 
 import asyncio
+import bisect
 import dataclasses
 import json
 import logging
 import threading
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 
 import numpy as np
 
@@ -35,6 +39,7 @@ from gcs.perception import with_ground_positions
 log = logging.getLogger("gcs.stages.sim_truth")
 
 MIN_IOU = 0.3
+MIN_VISIBLE = 0.5  # a person is "in view" when at least this share of their box is seen
 KEEP_FRAMES = 600  # truth messages kept for matching (40 s at 15 fps)
 
 
@@ -85,6 +90,14 @@ class TruthScore:
         self.pose_ground_errors_m: list[float] = []
         self.ground_errors_m: list[float] = []
         self.frames_without_pose = 0
+        # per track: [first t, last t, Counter(person -> frames)]; per person: the times of the
+        # processed frames they were in view (visible >= MIN_VISIBLE), and when first seen
+        self._life: dict[str, list] = {}
+        self._in_view: dict[str, list[float]] = {}
+        self.person_first_seen_s: dict[str, float] = {}  # station time, s since t0
+        self.person_first_correct_s: dict[str, float] = {}  # s after the person's first sight
+        self._last_t: float | None = None
+        self._times: list[float] = []  # capture times of the processed frames whose truth was known
 
     def add_truth(self, msg: dict, now_s: float) -> None:
         if self.t0 is None:
@@ -95,6 +108,8 @@ class TruthScore:
             self.truth.popitem(last=False)
         for p in msg.get("people", ()):
             self.people_seen.add(p["person_id"])
+            if p.get("box_xyxy") is not None and p.get("visible_fraction", 1.0) >= MIN_VISIBLE:
+                self.person_first_seen_s.setdefault(p["person_id"], now_s - self.t0)
 
     def add_geometry(self, msg: dict, camera) -> None:
         """Score the frame's camera pose (None: the station had none) on the truth's people."""
@@ -125,7 +140,16 @@ class TruthScore:
             return
         self.frames_tracked += 1
         self.add_geometry(msg, camera)
+        t = float(msg.get("t_capture_s", seq))
+        self._last_t = t if self._last_t is None else max(self._last_t, t)
+        bisect.insort(self._times, t)
+        for p in msg.get("people", ()):
+            if p.get("box_xyxy") is not None and p.get("visible_fraction", 1.0) >= MIN_VISIBLE:
+                bisect.insort(self._in_view.setdefault(p["person_id"], []), t)
         for tid, person in match_tracks(tracks, msg.get("people", [])).items():
+            life = self._life.setdefault(tid, [t, t, Counter()])
+            life[1] = t
+            life[2][person["person_id"]] += 1
             self.person_of[tid] = person
             self.tracks_matched.add(tid)
             if person.get("watch_id"):
@@ -145,16 +169,53 @@ class TruthScore:
                 correct += 1
                 self.tag_correct += 1
                 self.correct_pairs.add((tag.track_id, tag.watch_id))
+                since_t0 = now_s - (self.t0 if self.t0 is not None else now_s)
                 if self.first_correct_s is None:
-                    self.first_correct_s = now_s - (self.t0 if self.t0 is not None else now_s)
+                    self.first_correct_s = since_t0
+                pid = person["person_id"]
+                if pid not in self.person_first_correct_s and pid in self.person_first_seen_s:
+                    self.person_first_correct_s[pid] = since_t0 - self.person_first_seen_s[pid]
             else:
                 self.tag_wrong += 1
                 self.wrong_pairs.add((tag.track_id, tag.watch_id))
         if tagged:
             self.timeline.append((now_s - (self.t0 if self.t0 is not None else now_s), correct, tagged))
 
+    def track_lives(self) -> list[dict]:
+        """Every track matched to a person: its span (capture s), frames, its person (the one it
+        covered most), purity (that person's share of its frames), and why it ended:
+          "running"   its person's latest id, matched within the last 2 s;
+          "left view" its person was out of view (or under half visible) for most of the time
+                      until their next id, or never came back;
+          "lost"      its person stayed in view and was given a new id (a detection gap or a
+                      failed association the tracker did not bridge);
+          "ended"     its person stayed in view and got no other id (untracked since)."""
+        by_person: dict[str, list[tuple[float, str]]] = {}
+        rows = []
+        for tid, (a, z, c) in self._life.items():
+            pid, n = c.most_common(1)[0]
+            by_person.setdefault(pid, []).append((a, tid))
+            rows.append({"track": tid, "person": pid, "first_s": a, "last_s": z,
+                         "frames": sum(c.values()), "purity": round(n / sum(c.values()), 3)})
+        for r in rows:
+            nxt = [a for a, tid in by_person[r["person"]] if a > r["last_s"]]
+            seen = self._in_view.get(r["person"], [])
+            end = min(nxt) if nxt else (self._last_t or r["last_s"])
+            frames = bisect.bisect_left(self._times, end) - bisect.bisect_right(self._times, r["last_s"])
+            lo, hi = bisect.bisect_right(seen, r["last_s"]), bisect.bisect_left(seen, end)
+            in_view = (hi - lo) / frames if frames > 0 else 1.0
+            if not nxt and self._last_t is not None and self._last_t - r["last_s"] <= 2.0:
+                why = "running"
+            elif in_view < 0.5:
+                why = "left view"
+            else:
+                why = "lost" if nxt else "ended"
+            r.update(end=why, next_after_s=round(min(nxt) - r["last_s"], 2) if nxt else None)
+        return sorted(rows, key=lambda r: (r["person"], r["first_s"]))
+
     def summary(self) -> dict:
         scored = self.tag_correct + self.tag_wrong
+        lives = self.track_lives()
         return {"frames_truth": self.frames_truth, "frames_tracked": self.frames_tracked,
                 "frames_unmatched": self.frames_unmatched, "people_seen": len(self.people_seen),
                 "tracks": len(self.tracks_seen), "tracks_matched": len(self.tracks_matched),
@@ -164,6 +225,10 @@ class TruthScore:
                 "correct_pairs": sorted(self.correct_pairs), "wrong_pairs": sorted(self.wrong_pairs),
                 "watches_in_view": sorted(self.watchers_in_view),
                 "first_correct_tag_s": self.first_correct_s,
+                "ids_per_person": {p: len({r["track"] for r in lives if r["person"] == p})
+                                   for p in sorted({r["person"] for r in lives})},
+                "ends": dict(Counter(r["end"] for r in lives)),
+                "first_correct_after_seen_s": dict(sorted(self.person_first_correct_s.items())),
                 "ground": {"pose_error_m": error_summary(self.pose_ground_errors_m),
                            "error_m": error_summary(self.ground_errors_m),
                            "frames_without_pose": self.frames_without_pose}}

@@ -9,7 +9,10 @@ Runs `gcs demo --headless --duration D` (the real command, in this process) once
   tracks          distinct track ids, and how many were matched to a person of the world's truth
   tag accuracy    correct / tagged over the run and per 10 s window (a "tagged" tag whose watch is the
                   one the person under the track wears; scored by gcs/stages/sim_truth.py)
-  first correct   seconds from the first truth frame to the first correct tag
+  first correct   seconds from the first truth frame to the first correct tag, and per person from
+                  their first sight (in view, at least half visible) to their first correct tag
+  ids per person  distinct track ids each person was matched to, and why each id ended (running,
+                  left view, lost while in view, ended): where fragmentation comes from
   ground m        the people's ground positions (their truth boxes' foot points through the frame's
                   camera pose) against the world's: median / p95 (gcs/stages/sim_truth.py)
   CPU             process CPU seconds per wall second (cores used), and the load average
@@ -112,7 +115,11 @@ def _one(cfg_args: list[str], mode: str, args: argparse.Namespace, pose: str = "
             "tags_tagged": truth.get("tags_tagged", 0), "tags_correct": truth.get("tags_correct", 0),
             "tags_wrong": truth.get("tags_wrong", 0), "accuracy": truth.get("accuracy"),
             "correct_pairs": len(truth.get("correct_pairs", [])), "wrong_pairs": len(truth.get("wrong_pairs", [])),
-            "first_correct_tag_s": truth.get("first_correct_tag_s"), "accuracy_windows": windows}
+            "first_correct_tag_s": truth.get("first_correct_tag_s"),
+            "first_correct_after_seen_s": truth.get("first_correct_after_seen_s", {}),
+            "ids_per_person": truth.get("ids_per_person", {}), "track_ends": truth.get("ends", {}),
+            "track_lives": score.track_lives() if score is not None else [],
+            "accuracy_windows": windows}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -147,4 +154,8 @@ def run(args: argparse.Namespace) -> int:
         line = " ".join("-" if w["accuracy"] is None else f"{w['accuracy']:.0%}" for w in r["accuracy_windows"])
         print(f"      accuracy per {args.window:g} s: {line or 'no tags'}; "
               f"{r['posture_emitted']} posture estimates fused")
+        ids = " ".join(f"{p} {n}" for p, n in r["ids_per_person"].items()) or "-"
+        ends = ", ".join(f"{k} {n}" for k, n in sorted(r["track_ends"].items())) or "-"
+        firsts = " ".join(f"{p} {v:.1f}" for p, v in r["first_correct_after_seen_s"].items()) or "none"
+        print(f"      ids per person: {ids}; ids ended: {ends}; 1st correct s after sight: {firsts}")
     return 0 if all(r["rc"] == 0 for r in results) else 1
