@@ -16,6 +16,9 @@
      predicted, with a colour descriptor (`Detection.embedding`, fusion.tracklets.colour_descriptor)
      closer than `recover_max_app` to the mean of the track's last 10 — the online counterpart of
      the offline stitching (people the IoU gate loses at ~7 fps keep their id);
+  3b. (`adopt_on_confirm`) a track confirmed in this frame that starts where a lost confirmed
+     track's person would be (step 3's gates, on the new track's first box and the mean of its
+     descriptors) is merged into the lost track, which keeps its id: the new id is never reported;
   4. report confirmed tracks that were seen in this frame (or at most `report_lost` frames ago, at
      their predicted box), with the Kalman estimate or (`report_box="detection"`) the matched
      detection's own box — optionally (`report_size` = N > 1) re-sized to the median width and
@@ -75,6 +78,7 @@ class SortParams:
     recover_r0: float = 0.5
     recover_r1: float = 0.1
     match_max_app: float = 0.0  # > 0: colour gate on the IoU rounds (steps 2 and 2b)
+    adopt_on_confirm: bool = False  # with recover_max_app > 0: step 3b
 
 
 class SortTracker:
@@ -112,6 +116,7 @@ class SortTracker:
                 t.apply_ego_motion(ego_motion)
             t.predict(self.kf)
         matches, unmatched_tracks, unmatched_dets = self.associate(dets)
+        tentative = {id(t) for t in self.tracks if not t.is_confirmed}
         for ti, di in matches:
             d = dets[di]
             self.tracks[ti].update(self.kf, np.array(d.box_xyxy), d.score, self.frame_index,
@@ -120,6 +125,9 @@ class SortTracker:
             unmatched_tracks = self._extend_with_weak(unmatched_tracks, weak)
         for ti in unmatched_tracks:
             self.tracks[ti].mark_missed()
+        if p.adopt_on_confirm:
+            for t in [t for t in self.tracks if id(t) in tentative and t.is_confirmed]:
+                self._adopt(t)
         for di in unmatched_dets:
             self._start(dets[di])
         self.tracks = [t for t in self.tracks if not t.is_deleted]
@@ -169,16 +177,55 @@ class SortTracker:
 
     def _recover(self, d: Detection) -> bool:
         """Step 3's re-finding of a lost confirmed track; True when `d` extended one."""
-        p = self.params
-        if p.recover_max_app <= 0 or d.embedding is None:
+        if self.params.recover_max_app <= 0 or d.embedding is None:
             return False
-        emb = np.asarray(d.embedding, float)
         bx = np.asarray(d.box_xyxy, float)
+        lost = self._lost_track_for(bx, np.asarray(d.embedding, float), self.frame_index)
+        if lost is None:
+            return False
+        lost.update(self.kf, bx, d.score, self.frame_index, np.asarray(d.embedding, float))
+        return True
+
+    def _adopt(self, new: Track) -> None:
+        """Step 3b: a track confirmed this frame that a lost confirmed track's person explains
+        (the rules of `_recover`, on the new track's first box and the mean of its descriptors)
+        is that person: the lost track takes over its state and observations and keeps its id, and
+        the new id is never reported. `_recover` judges one detection's colours; a person half
+        hidden as they reappear can fail it and still pass on the mean of n_init detections."""
+        if self.params.recover_max_app <= 0 or not new.features or not new.boxes:
+            return
+        feats = [np.asarray(f, float) for f in new.features]
+        if any(f.shape != feats[0].shape for f in feats):
+            return
+        emb = np.mean(feats, axis=0)
+        emb /= max(float(np.linalg.norm(emb)), 1e-9)
+        first_frame, first_box = new.boxes[0]
+        lost = self._lost_track_for(np.asarray(first_box, float), emb, first_frame,
+                                    exclude=new, started=first_frame)
+        if lost is None:
+            return
+        lost.mean, lost.cov, lost.score = new.mean, new.cov, new.score
+        lost.hits += new.hits
+        lost.time_since_update = 0
+        lost.frame_index = new.frame_index
+        lost.boxes.extend(new.boxes)
+        lost.features.extend(new.features)
+        lost.skeletons.extend(new.skeletons)
+        new.state = "deleted"
+
+    def _lost_track_for(self, bx: np.ndarray, emb: np.ndarray, at_frame: int, *,
+                        exclude: Track | None = None, started: int | None = None) -> Track | None:
+        """The lost confirmed track whose person a box seen at `at_frame` with descriptor `emb`
+        most likely is (position and colour within the recovery gates), or None. With `started`,
+        only tracks last seen before that frame (never one that was seen alongside the box)."""
+        p = self.params
         foot = np.array([(bx[0] + bx[2]) / 2, bx[3]])
         best: tuple[float, Track] | None = None
         for t in self.tracks:
-            if not t.is_confirmed or t.time_since_update < 1 or t.frame_index == self.frame_index \
-                    or not t.features or not t.boxes:
+            if t is exclude or not t.is_confirmed or t.time_since_update < 1 \
+                    or t.frame_index == self.frame_index or not t.features or not t.boxes:
+                continue
+            if started is not None and t.frame_index >= started:
                 continue
             feats = list(t.features)[-10:]
             if any(np.shape(f) != emb.shape for f in feats):
@@ -188,7 +235,7 @@ class SortTracker:
             h = max(((last[3] - last[1]) + (bx[3] - bx[1])) / 2, 1.0)
             err = min(np.linalg.norm(foot - [(last[0] + last[2]) / 2, last[3]]),
                       np.linalg.norm(foot - [(pred[0] + pred[2]) / 2, pred[3]])) / h
-            limit = p.recover_r0 + p.recover_r1 * (self.frame_index - t.frame_index)
+            limit = p.recover_r0 + p.recover_r1 * (at_frame - t.frame_index)
             if err > limit:
                 continue
             m = np.mean(feats, axis=0)
@@ -198,10 +245,7 @@ class SortTracker:
             cost = app / p.recover_max_app + 0.5 * err / limit
             if best is None or cost < best[0]:
                 best = (cost, t)
-        if best is None:
-            return False
-        best[1].update(self.kf, bx, d.score, self.frame_index, emb)
-        return True
+        return None if best is None else best[1]
 
     def _start(self, d: Detection) -> None:
         if self._recover(d):

@@ -26,10 +26,11 @@ from fusion.types import CameraPose, Detection, TrackSnapshot
 
 
 # The station's tracker settings over SortParams' textbook defaults; chosen on PETS09-S2L1 frames
-# 1-397 (docs/perception.md).
+# 1-397, the colour gate and adoption also on a recorded run of the demo world (docs/perception.md).
 TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "low_iou_threshold": 0.3,
                                     "recover_max_app": 0.12, "report_box": "detection",
-                                    "report_lost": 1, "report_size": 7}
+                                    "report_lost": 1, "report_size": 7, "match_max_app": 0.2,
+                                    "adopt_on_confirm": True}
 
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes

@@ -231,3 +231,21 @@ def test_the_colour_gate_ignores_tracks_and_detections_without_descriptors():
     assert [s.track_id for s in snaps] == ["1"]
     snaps = tr.update([det(116, 200, GREEN)])  # the first descriptor a track meets is not gated
     assert [s.track_id for s in snaps] == ["1"]
+
+
+@pytest.mark.parametrize("adopt", [False, True])
+def test_a_person_half_hidden_as_they_reappear_keeps_their_id_once_their_new_track_confirms(adopt):
+    """Lost for 3 frames, the person comes back where the IoU gate no longer reaches, their first
+    box's colours mixed with the occluder's (too far for re-finding on that one box); the next boxes
+    are their own colours. With adoption the track that confirms is recognised as the lost one."""
+    mixed = (RED + 0.6 * GREEN) / np.linalg.norm(RED + 0.6 * GREEN)
+    tr = make_tracker("sort", n_init=3, max_age=10, recover_max_app=0.12, adopt_on_confirm=adopt)
+    for k in range(5):
+        tr.update([det(100 + 4 * k, 200, RED)])
+    for _ in range(3):
+        tr.update([])
+    ids = set()
+    for k, emb in zip(range(8, 12), (mixed, RED, RED, RED)):
+        ids |= {s.track_id for s in tr.update([det(100 + 4 * k + 40, 200, emb)])}
+    assert ids == ({"1"} if adopt else {"2"})
+    assert len(tr.tracks) == (1 if adopt else 2)
