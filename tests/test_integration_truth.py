@@ -68,5 +68,6 @@ def test_each_persons_ids_and_why_each_ended_are_reported():
     ends = {r["track"]: r["end"] for r in s.track_lives()}
     assert ends == {"1": "running", "2": "lost", "5": "running", "3": "left view", "7": "running"}
     assert out["ends"] == {"running": 3, "lost": 1, "left view": 1}
+    assert all(r["parallel_ids"] == 0 for r in s.track_lives())
     # first correct tag, counted from when each person was first in view (frame 1, t = 1/15 s)
     assert out["first_correct_after_seen_s"] == {"p1": 44 / 15, "p2": 44 / 15}

@@ -189,7 +189,8 @@ class TruthScore:
                       until their next id, or never came back;
           "lost"      its person stayed in view and was given a new id (a detection gap or a
                       failed association the tracker did not bridge);
-          "ended"     its person stayed in view and got no other id (untracked since)."""
+          "ended"     its person stayed in view and got no other id (untracked since);
+        and `parallel_ids`, the person's other ids that began while this one still had matches."""
         by_person: dict[str, list[tuple[float, str]]] = {}
         rows = []
         for tid, (a, z, c) in self._life.items():
@@ -210,7 +211,12 @@ class TruthScore:
                 why = "left view"
             else:
                 why = "lost" if nxt else "ended"
-            r.update(end=why, next_after_s=round(min(nxt) - r["last_s"], 2) if nxt else None)
+            # the person's ids that began while this one still had matches: new tracks the
+            # tracker started instead of extending this one (a missed association, not a loss)
+            parallel = sum(1 for a, tid in by_person[r["person"]]
+                           if tid != r["track"] and r["first_s"] < a <= r["last_s"])
+            r.update(end=why, next_after_s=round(min(nxt) - r["last_s"], 2) if nxt else None,
+                     parallel_ids=parallel)
         return sorted(rows, key=lambda r: (r["person"], r["first_s"]))
 
     def summary(self) -> dict:
