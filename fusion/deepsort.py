@@ -19,7 +19,7 @@ import numpy as np
 from fusion.detect import iou_matrix
 from fusion.kalman import CHI2_95
 from fusion.sort import INF_COST, SortParams, SortTracker, linear_assignment
-from fusion.track import TrackParams
+from fusion.track import Track, TrackParams
 from fusion.types import Detection
 
 
@@ -45,8 +45,16 @@ class DeepSortTracker(SortTracker):
 
     def _recover(self, d: Detection) -> bool:
         # The matching cascade already re-finds lost tracks by appearance (its own features, not
-        # SORT's colour descriptors), so SORT's recovery step is off here.
+        # SORT's colour descriptors), so SORT's recovery step is off here, and so are its colour
+        # gate and adoption, which read the same descriptors.
         return False
+
+    def _adopt(self, new: Track) -> None:
+        return None
+
+    def _colour_gated(self, track_idx: list[int], dets: Sequence[Detection], cost: np.ndarray
+                      ) -> np.ndarray:
+        return cost
 
     def associate(self, dets: Sequence[Detection]
                   ) -> tuple[list[tuple[int, int]], list[int], list[int]]:

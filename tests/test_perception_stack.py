@@ -26,6 +26,11 @@ def clip_frames():
     return frames
 
 
+def gt_ids(frame_no):
+    gt = np.loadtxt(PETS_GT, delimiter=",")
+    return gt[(gt[:, 0] == frame_no) & (gt[:, 6] == 1), 1]
+
+
 def gt_boxes(frame_no):
     gt = np.loadtxt(PETS_GT, delimiter=",")
     g = gt[(gt[:, 0] == frame_no) & (gt[:, 6] == 1)]
@@ -52,11 +57,20 @@ def test_real_clip_people_found_tracked_with_plausible_skeletons(clip_frames, tr
         if len(boxes):
             covered += int((iou_matrix(truth, boxes).max(axis=1) > 0.4).sum())
     assert covered / total > 0.6, (covered, total)
-    # and tracked: at least three people keep one id through 80 % of frames 10-30
+    # and tracked: at least three people keep one id, on them, through 2/3 of frames 10-30 (an
+    # id counts in a frame only where its box is on the person it covers most; one that hops onto
+    # someone else in a group counts for nobody there)
     from collections import Counter
 
-    presence = Counter(t for snaps in history[9:] for t in {s.track_id for s in snaps})
-    assert sum(n >= 0.8 * len(history[9:]) for n in presence.values()) >= 3, presence
+    on: dict[str, Counter] = {}
+    for k in range(10, CLIP_FRAMES + 1):
+        truth, ids = gt_boxes(k), gt_ids(k)
+        for s in history[k - 1]:
+            iou = iou_matrix(np.array([s.box_xyxy]), truth)[0] if len(truth) else np.zeros(0)
+            if iou.size and iou.max() > 0.4:
+                on.setdefault(s.track_id, Counter())[int(ids[int(iou.argmax())])] += 1
+    kept = {t: c.most_common(1)[0] for t, c in on.items()}
+    assert sum(n >= 2 / 3 * len(history[9:]) for _, n in kept.values()) >= 3, kept
     total_ids = set().union(*({s.track_id for s in snaps} for snaps in history))
     assert len(total_ids) <= len(gt_boxes(CLIP_FRAMES)) + 5
     # plausible keypoints: in or near the box, head above hips above ankles for upright walkers
