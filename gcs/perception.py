@@ -26,9 +26,10 @@ from fusion.types import CameraPose, Detection, TrackSnapshot
 
 
 # The station's tracker settings over SortParams' textbook defaults; chosen on PETS09-S2L1 frames
-# 1-397, the colour gate and adoption also on a recorded run of the demo world (docs/perception.md).
+# 1-397; the colour gate, adoption and the recovery radius at gap 0 (one box height: at ~1-3 fps a
+# walker moves most of one between frames) also on a recorded run of the demo world (docs/perception.md).
 TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "low_iou_threshold": 0.3,
-                                    "recover_max_app": 0.12, "report_box": "detection",
+                                    "recover_max_app": 0.12, "recover_r0": 1.0, "report_box": "detection",
                                     "report_lost": 1, "report_size": 7, "match_max_app": 0.2,
                                     "adopt_on_confirm": True}
 
