@@ -2,7 +2,10 @@
 
 `SortTracker.update(detections, ego_motion=None)` once per frame, in frame order:
   1. move every track by the camera's motion since the last frame (if given), then predict;
-  2. match predicted boxes to detections by IoU (Hungarian), rejecting pairs below `iou_threshold`;
+  2. match predicted boxes to detections by IoU (Hungarian), rejecting pairs below `iou_threshold`
+     and (`match_max_app` > 0) pairs whose colour descriptors (`Detection.embedding`) differ by more
+     than `match_max_app` from the mean of the track's last 10: where two people meet, their boxes
+     overlap and IoU alone hands one's id to the other, while their clothes still tell them apart;
   2b. (ByteTrack's second round, when `high_score` > `min_score`) detections scoring below
      `high_score` take no part in step 2; they may only extend confirmed tracks left unmatched, at
      IoU >= `low_iou_threshold`, and never start a track — weak detections of a person already
@@ -13,6 +16,9 @@
      predicted, with a colour descriptor (`Detection.embedding`, fusion.tracklets.colour_descriptor)
      closer than `recover_max_app` to the mean of the track's last 10 — the online counterpart of
      the offline stitching (people the IoU gate loses at ~7 fps keep their id);
+  3b. (`adopt_on_confirm`) a track confirmed in this frame that starts where a lost confirmed
+     track's person would be (step 3's gates, on the new track's first box and the mean of its
+     descriptors) is merged into the lost track, which keeps its id: the new id is never reported;
   4. report confirmed tracks that were seen in this frame (or at most `report_lost` frames ago, at
      their predicted box), with the Kalman estimate or (`report_box="detection"`) the matched
      detection's own box — optionally (`report_size` = N > 1) re-sized to the median width and
@@ -71,6 +77,8 @@ class SortParams:
     recover_max_app: float = 0.0  # > 0: re-find lost tracks by position + colour (step 3)
     recover_r0: float = 0.5
     recover_r1: float = 0.1
+    match_max_app: float = 0.0  # > 0: colour gate on the IoU rounds (steps 2 and 2b)
+    adopt_on_confirm: bool = False  # with recover_max_app > 0: step 3b
 
 
 class SortTracker:
@@ -108,6 +116,7 @@ class SortTracker:
                 t.apply_ego_motion(ego_motion)
             t.predict(self.kf)
         matches, unmatched_tracks, unmatched_dets = self.associate(dets)
+        tentative = {id(t) for t in self.tracks if not t.is_confirmed}
         for ti, di in matches:
             d = dets[di]
             self.tracks[ti].update(self.kf, np.array(d.box_xyxy), d.score, self.frame_index,
@@ -116,6 +125,9 @@ class SortTracker:
             unmatched_tracks = self._extend_with_weak(unmatched_tracks, weak)
         for ti in unmatched_tracks:
             self.tracks[ti].mark_missed()
+        if p.adopt_on_confirm:
+            for t in [t for t in self.tracks if id(t) in tentative and t.is_confirmed]:
+                self._adopt(t)
         for di in unmatched_dets:
             self._start(dets[di])
         self.tracks = [t for t in self.tracks if not t.is_deleted]
@@ -125,8 +137,27 @@ class SortTracker:
                   ) -> tuple[list[tuple[int, int]], list[int], list[int]]:
         boxes = np.array([d.box_xyxy for d in dets]).reshape(-1, 4)
         pred = np.array([t.box_xyxy for t in self.tracks]).reshape(-1, 4)
-        cost = 1.0 - iou_matrix(pred, boxes)
+        cost = self._colour_gated(list(range(len(self.tracks))), dets, 1.0 - iou_matrix(pred, boxes))
         return linear_assignment(cost, 1.0 - self.params.iou_threshold)
+
+    def _colour_gated(self, track_idx: list[int], dets: Sequence[Detection], cost: np.ndarray) -> np.ndarray:
+        """`cost` (tracks x detections) with the pairs the colour gate rejects set to INF_COST.
+        A track or detection without a descriptor is not gated."""
+        gate = self.params.match_max_app
+        if gate <= 0 or cost.size == 0:
+            return cost
+        embs = [None if d.embedding is None else np.asarray(d.embedding, float) for d in dets]
+        cost = cost.copy()
+        for r, ti in enumerate(track_idx):
+            feats = list(self.tracks[ti].features)[-10:]
+            if not feats:
+                continue
+            m = np.mean(feats, axis=0)
+            m = m / max(float(np.linalg.norm(m)), 1e-9)
+            for c, e in enumerate(embs):
+                if e is not None and e.shape == m.shape and 1.0 - float(m @ e) > gate:
+                    cost[r, c] = INF_COST
+        return cost
 
     def _extend_with_weak(self, track_idx: list[int], weak: Sequence[Detection]) -> list[int]:
         """Step 2b: weak detections extend confirmed tracks; returns the tracks still unmatched."""
@@ -135,7 +166,8 @@ class SortTracker:
             return track_idx
         pred = np.array([self.tracks[i].box_xyxy for i in cand])
         boxes = np.array([d.box_xyxy for d in weak])
-        m, _, _ = linear_assignment(1.0 - iou_matrix(pred, boxes), 1.0 - self.params.low_iou_threshold)
+        cost = self._colour_gated(cand, weak, 1.0 - iou_matrix(pred, boxes))
+        m, _, _ = linear_assignment(cost, 1.0 - self.params.low_iou_threshold)
         for r, c in m:
             d = weak[c]
             self.tracks[cand[r]].update(self.kf, np.array(d.box_xyxy), d.score, self.frame_index,
@@ -145,16 +177,55 @@ class SortTracker:
 
     def _recover(self, d: Detection) -> bool:
         """Step 3's re-finding of a lost confirmed track; True when `d` extended one."""
-        p = self.params
-        if p.recover_max_app <= 0 or d.embedding is None:
+        if self.params.recover_max_app <= 0 or d.embedding is None:
             return False
-        emb = np.asarray(d.embedding, float)
         bx = np.asarray(d.box_xyxy, float)
+        lost = self._lost_track_for(bx, np.asarray(d.embedding, float), self.frame_index)
+        if lost is None:
+            return False
+        lost.update(self.kf, bx, d.score, self.frame_index, np.asarray(d.embedding, float))
+        return True
+
+    def _adopt(self, new: Track) -> None:
+        """Step 3b: a track confirmed this frame that a lost confirmed track's person explains
+        (the rules of `_recover`, on the new track's first box and the mean of its descriptors)
+        is that person: the lost track takes over its state and observations and keeps its id, and
+        the new id is never reported. `_recover` judges one detection's colours; a person half
+        hidden as they reappear can fail it and still pass on the mean of n_init detections."""
+        if self.params.recover_max_app <= 0 or not new.features or not new.boxes:
+            return
+        feats = [np.asarray(f, float) for f in new.features]
+        if any(f.shape != feats[0].shape for f in feats):
+            return
+        emb = np.mean(feats, axis=0)
+        emb /= max(float(np.linalg.norm(emb)), 1e-9)
+        first_frame, first_box = new.boxes[0]
+        lost = self._lost_track_for(np.asarray(first_box, float), emb, first_frame,
+                                    exclude=new, started=first_frame)
+        if lost is None:
+            return
+        lost.mean, lost.cov, lost.score = new.mean, new.cov, new.score
+        lost.hits += new.hits
+        lost.time_since_update = 0
+        lost.frame_index = new.frame_index
+        lost.boxes.extend(new.boxes)
+        lost.features.extend(new.features)
+        lost.skeletons.extend(new.skeletons)
+        new.state = "deleted"
+
+    def _lost_track_for(self, bx: np.ndarray, emb: np.ndarray, at_frame: int, *,
+                        exclude: Track | None = None, started: int | None = None) -> Track | None:
+        """The lost confirmed track whose person a box seen at `at_frame` with descriptor `emb`
+        most likely is (position and colour within the recovery gates), or None. With `started`,
+        only tracks last seen before that frame (never one that was seen alongside the box)."""
+        p = self.params
         foot = np.array([(bx[0] + bx[2]) / 2, bx[3]])
         best: tuple[float, Track] | None = None
         for t in self.tracks:
-            if not t.is_confirmed or t.time_since_update < 1 or t.frame_index == self.frame_index \
-                    or not t.features or not t.boxes:
+            if t is exclude or not t.is_confirmed or t.time_since_update < 1 \
+                    or t.frame_index == self.frame_index or not t.features or not t.boxes:
+                continue
+            if started is not None and t.frame_index >= started:
                 continue
             feats = list(t.features)[-10:]
             if any(np.shape(f) != emb.shape for f in feats):
@@ -164,7 +235,7 @@ class SortTracker:
             h = max(((last[3] - last[1]) + (bx[3] - bx[1])) / 2, 1.0)
             err = min(np.linalg.norm(foot - [(last[0] + last[2]) / 2, last[3]]),
                       np.linalg.norm(foot - [(pred[0] + pred[2]) / 2, pred[3]])) / h
-            limit = p.recover_r0 + p.recover_r1 * (self.frame_index - t.frame_index)
+            limit = p.recover_r0 + p.recover_r1 * (at_frame - t.frame_index)
             if err > limit:
                 continue
             m = np.mean(feats, axis=0)
@@ -174,10 +245,7 @@ class SortTracker:
             cost = app / p.recover_max_app + 0.5 * err / limit
             if best is None or cost < best[0]:
                 best = (cost, t)
-        if best is None:
-            return False
-        best[1].update(self.kf, bx, d.score, self.frame_index, emb)
-        return True
+        return None if best is None else best[1]
 
     def _start(self, d: Detection) -> None:
         if self._recover(d):

@@ -26,10 +26,12 @@ from fusion.types import CameraPose, Detection, TrackSnapshot
 
 
 # The station's tracker settings over SortParams' textbook defaults; chosen on PETS09-S2L1 frames
-# 1-397 (docs/perception.md).
+# 1-397; the colour gate, adoption and the recovery radius at gap 0 (one box height: at ~1-3 fps a
+# walker moves most of one between frames) also on a recorded run of the demo world (docs/perception.md).
 TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "low_iou_threshold": 0.3,
-                                    "recover_max_app": 0.12, "report_box": "detection",
-                                    "report_lost": 1, "report_size": 7}
+                                    "recover_max_app": 0.12, "recover_r0": 1.0, "report_box": "detection",
+                                    "report_lost": 1, "report_size": 7, "match_max_app": 0.2,
+                                    "adopt_on_confirm": True}
 
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes
@@ -97,8 +99,9 @@ class Perception:
         self.embedder = AppearanceEmbedder(threads=c.threads) if needs_appearance(c.tracker) else None
         self.pose = PoseEstimator(c.pose) if c.pose else None
         self.tracker = make_tracker(c.tracker, id_prefix=c.id_prefix, **c.tracker_params)
-        # SORT's lost-track recovery compares colour descriptors carried in Detection.embedding
-        self.colour = self.embedder is None and getattr(self.tracker.params, "recover_max_app", 0) > 0
+        # SORT's lost-track recovery and colour gate compare colour descriptors carried in Detection.embedding
+        self.colour = self.embedder is None and (getattr(self.tracker.params, "recover_max_app", 0) > 0
+                                                 or getattr(self.tracker.params, "match_max_app", 0) > 0)
         self._pool = ThreadPoolExecutor(max(1, c.threads), thread_name_prefix="perception")
         self.frames = 0
         self.detections = 0
