@@ -29,6 +29,7 @@ METHODS: dict[str, str] = {
     "bystander": "fusion.methods.bystander:BystanderMatcher",
     "calibrated": "fusion.methods.calibrated:CalibratedMatcher",
     "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
+    "learned": "fusion.methods.learned:LearnedMatcher",
     "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",

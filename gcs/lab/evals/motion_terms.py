@@ -52,11 +52,13 @@ def _nearest(t, v, q, tol=0.3):
     return out
 
 
-def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: float, moving_m_s: float):
+def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: float, moving_m_s: float,
+                  keys: dict | None = None):
     """Per term, ((v, w) of a track and its own person's watch, (v, w) of a track and another's).
 
     Tracks of `people` only, watches worn by `people` only, both sides at the same station time
-    (the calibration knows the clocks; the matcher has to find them).
+    (the calibration knows the clocks; the matcher has to find them). With `keys` (a dict), it gets
+    per side (0 own, 1 other) the (track id, watch id, station time) of every pair, in the same order.
     """
     import numpy as np
 
@@ -67,7 +69,7 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
     samples: dict = {}
     events, truth, person_watch = build_stream(sc, gt, tracks, seed, samples=samples)
     hist: dict[str, list] = {}
-    T, F, P = [], [], []
+    T, F, P, TR = [], [], [], []
     for o in events:
         if not isinstance(o, VideoObs) or o.en_m is None:
             continue
@@ -78,7 +80,10 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
             T.append(o.t_s)
             F.append(track_motion(h, o.t_s, span_s, moving_m_s))
             P.append(p)
-    T, F, P = np.array(T), np.array(F).reshape(-1, 4), np.array(P)
+            TR.append(o.track_id)
+    T, F, P, TR = np.array(T), np.array(F).reshape(-1, 4), np.array(P), np.array(TR)
+    if keys is not None:
+        keys.update({0: ([], [], []), 1: ([], [], [])})
     out = {k: ([[], []], [[], []]) for k in TERMS}
     for q, wid in person_watch.items():
         if wid is None or q not in people:
@@ -94,11 +99,19 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
         # the compass's nearest sample, its difference with the track's direction as the track feature
         dh = heading_diff(_nearest(s["t"], s["head"], T - 0.5 * span_s), F[:, 3])
         same = P == q
+        if keys is not None:
+            for side, m in ((0, same), (1, ~same)):
+                keys[side][0].append(TR[m])
+                keys[side][1].append(np.full(int(m.sum()), wid))
+                keys[side][2].append(T[m])
         for k, col in zip(TERMS, range(4)):
             v = dh if k == "heading" else F[:, col]
             for side, m in ((0, same), (1, ~same)):
                 out[k][side][0].append(v[m])
                 out[k][side][1].append(w[k][m])
+    if keys is not None:
+        for side in (0, 1):
+            keys[side] = tuple(np.concatenate(x) if x else np.zeros(0) for x in keys[side])
     return {k: tuple(tuple(np.concatenate(x) if x else np.zeros(0) for x in side) for side in v)
             for k, v in out.items()}
 
