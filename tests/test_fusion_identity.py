@@ -11,11 +11,12 @@ from fusion.identity_sim import SimSetting, event_dict, run_matcher, score, simu
 
 
 def test_registry_names_every_method_and_rejects_others_with_the_list():
-    assert set(METHODS) == {"aerotag", "bystander", "calibrated", "calibrated-eager", "pairwise", "paper-posture",
-                            "paper-trajectory"}
+    assert set(METHODS) == {"aerotag", "bystander", "calibrated", "calibrated-eager", "learned", "pairwise",
+                            "paper-posture", "paper-trajectory"}
     for name in METHODS:
         assert make_matcher(name).name == name
-    with pytest.raises(ValueError, match="aerotag, bystander, calibrated, calibrated-eager, pairwise, paper-posture, paper-trajectory"):
+    with pytest.raises(ValueError, match="aerotag, bystander, calibrated, calibrated-eager, learned, pairwise, paper-posture, "
+                                         "paper-trajectory"):
         make_matcher("nearest")
 
 

@@ -1,0 +1,80 @@
+"""The `learned` matcher (per-pair compass offset, exclusion) and the PETS identity eval's pure parts."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fusion.identity import VideoObs, WatchObs, make_matcher
+
+
+def _walkers(m, seconds: float, *, compass_off_deg: tuple[float, float], rate_hz: float = 2.0, seed: int = 0):
+    """Track v0 weaves (its heading swings ±50° every 20 s), v1 walks straight east, 10 m apart.
+
+    Watch w0 is worn by v0's person, w1 by v1's; each compass reads the wearer's direction of travel
+    plus a constant (a watch on a wrist points anywhere) and 10° of noise. Everyone walks throughout,
+    so postures and stop/start say nothing: only the compass can tell them apart.
+    """
+    rng = np.random.default_rng(seed)
+    pos = [np.array([0.0, 0.0]), np.array([0.0, 10.0])]
+    tags = []
+    for k in range(int(seconds * rate_hz)):
+        t = k / rate_hz
+        heads = [50.0 * math.sin(2 * math.pi * t / 20.0), 90.0]
+        for i, h in enumerate(heads):
+            pos[i] = pos[i] + 1.2 / rate_hz * np.array([math.sin(math.radians(h)), math.cos(math.radians(h))])
+            hd = (h + compass_off_deg[i] + rng.normal(0, 10.0)) % 360
+            m.add_watch(WatchObs(t, f"w{i}", "walk", acc_lin_m_s2=1.5, heading_deg=hd))
+        obs = [VideoObs(t, f"v{i}", "walk", en_m=(float(pos[i][0]), float(pos[i][1]))) for i in range(2)]
+        tags.append(m.add_video_step(t, obs))
+    return tags
+
+
+def test_a_wrist_compass_pointing_elsewhere_is_learned_per_pair():
+    off = (120.0, -70.0)  # v0's watch reads roughly where v1 walks: trusted, it points at the wrong track
+    tags = _walkers(make_matcher("learned"), 90.0, compass_off_deg=off)
+    late = tags[len(tags) // 2:]
+    right = sum(tg["v0"].watch_id == "w0" and tg["v1"].watch_id == "w1" for tg in late)
+    assert right / len(late) >= 0.9
+    trusted = _walkers(make_matcher("pairwise"), 90.0, compass_off_deg=off)
+    assert sum(tg["v0"].watch_id == "w0" for tg in trusted[len(tags) // 2:]) / len(late) < 0.5
+
+
+def test_a_chest_compass_still_counts():
+    tags = _walkers(make_matcher("learned"), 90.0, compass_off_deg=(0.0, 0.0), seed=1)
+    late = tags[len(tags) // 2:]
+    assert sum(tg["v0"].watch_id == "w0" and tg["v1"].watch_id == "w1" for tg in late) / len(late) >= 0.9
+
+
+def test_learned_refuses_a_bad_motion_terms_file(tmp_path):
+    bad = tmp_path / "terms.json"
+    bad.write_text('{"span_s": 2.0, "moving_m_s": 0.4, "tables": [{"name": "gait", "v_edges": [], '
+                   '"w_edges": [], "log_lr": [[0.0]]}]}')
+    with pytest.raises(ValueError, match="unknown motion term 'gait'"):
+        make_matcher("learned", motion_terms=str(bad))
+
+
+def test_offline_rerun_gives_each_track_the_tag_it_ended_with():
+    from gcs.lab.evals.pets_id import offline
+
+    live = [(0.0, "v1", None, 0.1), (0.5, "v2", "w9", 0.4), (1.0, "v1", "w3", 0.7), (1.5, "v1", "w3", 0.9),
+            (2.0, "v2", None, 0.2)]
+    assert offline(live) == [(0.0, "v1", "w3", 0.9), (0.5, "v2", None, 0.2), (1.0, "v1", "w3", 0.9),
+                             (1.5, "v1", "w3", 0.9), (2.0, "v2", None, 0.2)]
+
+
+def test_autocorrelation_time_of_an_ar1_ratio_matches_theory():
+    from gcs.lab.evals.pets_id import autocorr_time
+
+    rng = np.random.default_rng(4)
+    rho, n = 0.6, 4000
+    x = np.zeros(n)
+    for k in range(1, n):
+        x[k] = rho * x[k - 1] + rng.normal()
+    t = np.arange(n, dtype=float)  # one sample a second along one (track, watch) pair
+    keys = (np.full(n, "v1"), np.full(n, "w1"), t)
+    tau = autocorr_time(x, keys)
+    assert tau == pytest.approx((1 + rho) / (1 - rho), rel=0.2)
+    # independent draws: one second each
+    assert autocorr_time(rng.normal(size=n), keys) == pytest.approx(1.0, abs=0.15)
