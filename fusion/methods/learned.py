@@ -10,6 +10,11 @@
   of travel directly: each (track, watch) pair learns their constant difference online (the circular
   mean of its past walking steps, aerotag's `learn_heading_offset`) and scores a new step against it.
   A heading table in `motion_terms` would assume the offset it was counted with, so it is dropped.
+  With `heading_prior_steps` = k, a new pair starts as if it had walked k steps at offset 0 (a
+  chest-like compass is used from the first step; a wrist's offset overrides it after a few steps);
+  with 0 the method does not depend on the offsets at all.
+- Postures (`posture_weight`): pairwise's ratio tempered, as the motion terms are, since a walk or
+  a stand held through a crossing is one fact, not one per second.
 - Exclusion. A watch that another track of the step holds with confidence >= `tagged_confidence`
   is not one this track can wear, so *unknown*'s bar counts only the watches still free:
   log(n_free p / (1 - p)). With most watches claimed, the last few tracks decide quickly; with none
@@ -27,19 +32,43 @@ class LearnedMatcher(PairwiseMatcher):
     name = "learned"
 
     def __init__(self, *, motion_terms=None, learn_heading_offset: bool = True, exclusion: bool = True,
-                 **kw) -> None:
+                 posture_weight: float = 1.0, heading_prior_steps: float = 0.0, **kw) -> None:
+        if not posture_weight > 0:
+            raise ValueError("posture_weight must be > 0")
+        if heading_prior_steps < 0:
+            raise ValueError("heading_prior_steps must be >= 0")
+        self.heading_prior_steps = float(heading_prior_steps)
         if motion_terms is not None:
             terms = motion_terms if isinstance(motion_terms, MotionTerms) else MotionTerms.load(motion_terms)
             # a heading table was counted with the compass offsets of its training watches
             motion_terms = terms.only({t.name for t in terms.tables} - {"heading"})
         super().__init__(motion_terms=motion_terms, learn_heading_offset=learn_heading_offset, **kw)
         self.exclusion = bool(exclusion)
+        self.posture_weight = float(posture_weight)
         self._track_at: list[str] = []  # row -> track id
 
     def _new_row(self, track_id: str) -> int:
         r = super()._new_row(track_id)
         self._track_at.append(track_id)
+        self._offset_prior(np.s_[r, :])
         return r
+
+    def _on_new_watch(self, watch_id: str) -> None:
+        super()._on_new_watch(watch_id)
+        self._offset_prior(np.s_[:, -1])
+
+    def _offset_prior(self, cells) -> None:
+        # virtual walking steps at offset 0: a new pair trusts the compass that much until its own
+        # steps say otherwise (0: the offset is anything, a pair's first steps say nothing)
+        if self.heading_prior_steps:
+            self._hz[0][cells] = self.heading_prior_steps
+            self._hz[1][cells] = 0.0
+            self._hz[2][cells] = self.heading_prior_steps
+
+    def _posture_lr(self, pvn, pw):
+        lr = super()._posture_lr(pvn, pw)
+        # a posture is held for tens of seconds: its agreement one second later is mostly the same fact
+        return lr if self.posture_weight == 1.0 else lr ** self.posture_weight
 
     def _options(self, rows, cols, ev):
         ev, unknown = super()._options(rows, cols, ev)

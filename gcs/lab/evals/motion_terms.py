@@ -59,18 +59,24 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
     Tracks of `people` only, watches worn by `people` only, both sides at the same station time
     (the calibration knows the clocks; the matcher has to find them). With `keys` (a dict), it gets
     per side (0 own, 1 other) the (track id, watch id, station time) of every pair, in the same order.
+    Beside the terms, "posture": the (video, watch) posture indices (POSTURES order) of the same pairs.
     """
     import numpy as np
 
-    from fusion.identity import VideoObs
+    from fusion.identity import VideoObs, WatchObs
     from fusion.motion_terms import TERMS, heading_diff, track_motion, yaw_offsets_s
     from gcs.lab.evals.fusion_pets import build_stream
 
     samples: dict = {}
     events, truth, person_watch = build_stream(sc, gt, tracks, seed, samples=samples)
     hist: dict[str, list] = {}
-    T, F, P, TR = [], [], [], []
+    from fusion.types import POSTURES
+
+    T, F, P, TR, PV = [], [], [], [], []
+    wpost: dict[str, list[int]] = {}  # per watch, its labels in the order of its samples
     for o in events:
+        if isinstance(o, WatchObs):
+            wpost.setdefault(o.watch_id, []).append(POSTURES.index(o.posture))
         if not isinstance(o, VideoObs) or o.en_m is None:
             continue
         h = hist.setdefault(o.track_id, [])
@@ -81,10 +87,11 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
             F.append(track_motion(h, o.t_s, span_s, moving_m_s))
             P.append(p)
             TR.append(o.track_id)
-    T, F, P, TR = np.array(T), np.array(F).reshape(-1, 4), np.array(P), np.array(TR)
+            PV.append(POSTURES.index(o.posture))
+    T, F, P, TR, PV = np.array(T), np.array(F).reshape(-1, 4), np.array(P), np.array(TR), np.array(PV, float)
     if keys is not None:
         keys.update({0: ([], [], []), 1: ([], [], [])})
-    out = {k: ([[], []], [[], []]) for k in TERMS}
+    out = {k: ([[], []], [[], []]) for k in (*TERMS, "posture")}
     for q, wid in person_watch.items():
         if wid is None or q not in people:
             continue
@@ -95,7 +102,8 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
         yaw = np.where(seen > 0, np.nansum(yaw, axis=0) / np.maximum(seen, 1), np.nan)
         w = {"moving": acc_now, "turn": yaw,
              "onset": acc_now - _nearest(s["t"], s["acc"], T - 1.5 * span_s),
-             "heading": np.zeros(len(T))}
+             "heading": np.zeros(len(T)),
+             "posture": _nearest(s["t"], np.asarray(wpost[wid], float), T)}
         # the compass's nearest sample, its difference with the track's direction as the track feature
         dh = heading_diff(_nearest(s["t"], s["head"], T - 0.5 * span_s), F[:, 3])
         same = P == q
@@ -104,8 +112,8 @@ def pair_features(sc: dict, gt, tracks, seed: int, people: set[int], span_s: flo
                 keys[side][0].append(TR[m])
                 keys[side][1].append(np.full(int(m.sum()), wid))
                 keys[side][2].append(T[m])
-        for k, col in zip(TERMS, range(4)):
-            v = dh if k == "heading" else F[:, col]
+        for k, col in zip((*TERMS, "posture"), range(5)):
+            v = dh if k == "heading" else PV if k == "posture" else F[:, col]
             for side, m in ((0, same), (1, ~same)):
                 out[k][side][0].append(v[m])
                 out[k][side][1].append(w[k][m])

@@ -8,7 +8,9 @@ each fold, on the OTHER folds' people and the training synthesis seeds only:
   coefficient divided by the term's integrated autocorrelation time tau along the same (track,
   watch) pair (1 + 2 sum_k rho(k s)) — a span of T seconds of its ratios is worth T / tau
   independent ones;
-- one overall scale and the *unknown* floor of `learned` are chosen by its MOTA on those people.
+- the posture ratio's weight the same way (its ratio as `pairwise` scores hard labels);
+- one overall scale, the *unknown* floor and the compass prior (`heading_prior_steps`) of `learned`
+  are chosen by its MOTA on those people.
 Then every method is measured on the fold's own people with the evaluation seeds (watch noise,
 clocks and who wears a watch drawn anew); a track that follows nobody is scored from the first
 fold's run. The baselines (no learned part) run once per seed over everybody.
@@ -19,11 +21,13 @@ then) and offline (the review's re-run: a track carries, over its whole length, 
 from __future__ import annotations
 
 import argparse
+import itertools
 import tomllib
 from pathlib import Path
 
 BASELINES = "aerotag,pairwise,bystander,calibrated,paper-posture,paper-trajectory"
 LEARNED_TERMS = ("moving", "turn", "onset")
+WEIGHTED = (*LEARNED_TERMS, "posture")  # the terms a weight is fitted for
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,8 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--choose-seeds", default="1", help="of the training seeds, those the scale and floor are chosen on")
     p.add_argument("--seeds", default="9,10,11", help="synthesis seeds measured on (held out)")
     p.add_argument("--folds", type=int, default=2)
-    p.add_argument("--scales", default="0.5,1,2", help="overall scales of the fitted weights tried")
-    p.add_argument("--floors", default="1,2,3", help="`learned`'s unknown floors (nats) tried")
+    p.add_argument("--scales", default="0.25,0.5", help="overall scales of the fitted weights tried")
+    p.add_argument("--floors", default="1,2", help="`learned`'s unknown floors (nats) tried")
+    p.add_argument("--heading-priors", default="0,3",
+                   help="`learned`'s heading_prior_steps tried (virtual steps at compass offset 0)")
     p.add_argument("--methods", default=BASELINES, help="baselines run beside `learned`")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
@@ -88,43 +94,71 @@ def autocorr_time(x, keys, max_lag_s: int = 20) -> float:
     return tau
 
 
+def _posture_log_lr(counts, error: float = 0.2):
+    """(P, P) log ratio of hard (video, watch) labels, one person against two, as `pairwise` scores them."""
+    import numpy as np
+
+    from fusion.methods.pairwise import _confusion
+
+    pi = counts / counts.sum()
+    c = _confusion(error)  # rows: true posture, columns: label
+    joint = np.einsum("x,xv,xw->vw", pi, c, c)
+    marg = pi @ c
+    return np.log(joint / np.outer(marg, marg))
+
+
 def fit_weights(sc, gt, tracks, seeds, people, terms) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
     """Per term: its weight (logistic coefficient / autocorrelation time), and (coefficient, tau)."""
     import numpy as np
     from sklearn.linear_model import LogisticRegression
 
+    from fusion.types import POSTURES
     from gcs.lab.evals.motion_terms import pair_features
 
     X, y, K = [], [], {0: [], 1: []}
-    cols = {k: ([], []) for k in LEARNED_TERMS}
+    cols = {k: ([], []) for k in WEIGHTED}
+    feats = []
     for seed in seeds:
         keys: dict = {}
         f = pair_features(sc, gt, tracks, seed, people, terms.span_s, terms.moving_m_s, keys=keys)
+        feats.append((f, keys))
+    # the posture ratio as `learned` computes it for hard labels, under the labels' pooled frequencies
+    lab = np.concatenate([f["posture"][side][c] for f, _ in feats for side in (0, 1) for c in (0, 1)])
+    lab = lab[np.isfinite(lab)].astype(int)
+    posture_table = _posture_log_lr(np.bincount(lab, minlength=len(POSTURES)) + 1.0)
+    for f, keys in feats:
         for side in (0, 1):
             K[side].append(keys[side])
             for k in LEARNED_TERMS:
                 cols[k][side].append(terms.table(k)(*f[k][side]) / terms.table(k).weight)
+            v, w = f["posture"][side]
+            ok = np.isfinite(v) & np.isfinite(w)
+            cols["posture"][side].append(np.where(ok, posture_table[np.nan_to_num(v).astype(int),
+                                                                    np.nan_to_num(w).astype(int)], 0.0))
     for side in (0, 1):
-        X.append(np.stack([np.concatenate(cols[k][side]) for k in LEARNED_TERMS], axis=1))
+        X.append(np.stack([np.concatenate(cols[k][side]) for k in WEIGHTED], axis=1))
         y.append(np.full(len(X[-1]), 1 - side))
     X, y = np.concatenate(X), np.concatenate(y)
     # the two classes at their own rates; C large: the tables are already smoothed
     beta = LogisticRegression(C=100.0, max_iter=500).fit(X, y).coef_[0]
     keys = tuple(np.concatenate([np.concatenate([k[i] for k in K[side]]) for side in (0, 1)]) for i in range(3))
     out, info = {}, {}
-    for j, k in enumerate(LEARNED_TERMS):
+    for j, k in enumerate(WEIGHTED):
         tau = autocorr_time(X[:, j], keys)
         out[k] = max(0.0, float(beta[j])) / tau
         info[k] = (float(beta[j]), tau)
     return out, info
 
 
-def weighted(terms, weights: dict[str, float], scale: float):
+def learned_options(terms, weights: dict[str, float], scale: float, floor: float, prior: float = 0.0) -> dict:
+    """`learned`'s options: each table and the posture ratio at its fitted weight times `scale`."""
     from fusion.motion_terms import LRTable, MotionTerms
 
-    return MotionTerms(tuple(LRTable(t.name, t.v_edges, t.w_edges, t.log_lr, scale * weights[t.name], t.n_same,
+    tables = MotionTerms(tuple(LRTable(t.name, t.v_edges, t.w_edges, t.log_lr, scale * weights[t.name], t.n_same,
                                      t.n_diff) for t in terms.tables if t.name in weights),
                        terms.span_s, terms.moving_m_s)
+    return {"motion_terms": tables, "tag_threshold_nats": floor, "heading_prior_steps": prior,
+            "posture_weight": max(scale * weights["posture"], 1e-3)}
 
 
 def _pct(x) -> str:
@@ -160,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     scales = [float(s) for s in args.scales.split(",")]
     floors = [float(s) for s in args.floors.split(",")]
+    priors = [float(s) for s in args.heading_priors.split(",")]
     gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
     tracks = _load_mot(tracks_path)
     people = sorted({int(i) for i in gt[gt[:, 6] != 0][:, 1]})
@@ -176,20 +211,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"  fold {f}: " + ", ".join(f"{k} beta {b:.2f} tau {r:.1f} s -> w {weights[k]:.3f}"
                                           for k, (b, r) in info.items()), flush=True)
         best = None
-        for scale in scales:
-            for floor in floors:
-                tot = [0, 0]
-                for s in choose_seeds:
-                    events, truth, pw = streams[s]
-                    ok, n, _, _ = score(run_matcher("learned", events, motion_terms=weighted(terms, weights, scale),
-                                                    tag_threshold_nats=floor), truth, pw, train)
-                    tot = [tot[0] + ok, tot[1] + n]
-                r = tot[0] / max(tot[1], 1)
-                print(f"  fold {f}: scale {scale:g} floor {floor:g}: {100 * r:.2f} % on its training people", flush=True)
-                if best is None or r > best[0]:
-                    best = (r, scale, floor)
-        print(f"  fold {f}: {len(test)} people held out; scale {best[1]:g}, floor {best[2]:g}", flush=True)
-        learned.append((test, weighted(terms, weights, best[1]), best[2]))
+        for scale, floor, prior in itertools.product(scales, floors, priors):
+            tot = [0, 0]
+            for s in choose_seeds:
+                events, truth, pw = streams[s]
+                ok, n, _, _ = score(run_matcher("learned", events, **learned_options(terms, weights, scale, floor, prior)),
+                                    truth, pw, train)
+                tot = [tot[0] + ok, tot[1] + n]
+            r = tot[0] / max(tot[1], 1)
+            print(f"  fold {f}: scale {scale:g} floor {floor:g} heading prior {prior:g}: {100 * r:.2f} % on its "
+                  "training people", flush=True)
+            if best is None or r > best[0]:
+                best = (r, scale, floor, prior)
+        print(f"  fold {f}: {len(test)} people held out; scale {best[1]:g}, floor {best[2]:g}, heading prior "
+              f"{best[3]:g}", flush=True)
+        learned.append((test, learned_options(terms, weights, *best[1:])))
 
     cols = methods + ["learned"]
     total = {(c, mode): [0, 0, 0, 0] for c in cols for mode in ("live", "offline")}
@@ -202,8 +238,8 @@ def run(args: argparse.Namespace) -> int:
             row = {}
             if c == "learned":
                 parts = {"live": [], "offline": []}
-                for f, (test, terms, floor) in enumerate(learned):
-                    tags = run_matcher("learned", events, motion_terms=terms, tag_threshold_nats=floor)
+                for f, (test, opts) in enumerate(learned):
+                    tags = run_matcher("learned", events, **opts)
                     parts["live"].append(score(tags, truth, pw, test, f == 0))
                     parts["offline"].append(score(offline(tags), truth, pw, test, f == 0))
                 row = {m: tuple(sum(x) for x in zip(*p)) for m, p in parts.items()}
