@@ -78,3 +78,22 @@ def test_autocorrelation_time_of_an_ar1_ratio_matches_theory():
     assert tau == pytest.approx((1 + rho) / (1 - rho), rel=0.2)
     # independent draws: one second each
     assert autocorr_time(rng.normal(size=n), keys) == pytest.approx(1.0, abs=0.15)
+
+
+def test_without_a_compass_prior_the_tags_do_not_depend_on_where_the_watch_points():
+    chest = _walkers(make_matcher("learned"), 40.0, compass_off_deg=(0.0, 0.0))
+    wrist = _walkers(make_matcher("learned"), 40.0, compass_off_deg=(120.0, -70.0))
+    assert [{k: t.watch_id for k, t in tg.items()} for tg in chest] == \
+        [{k: t.watch_id for k, t in tg.items()} for tg in wrist]
+
+
+def test_a_compass_prior_tags_a_chest_compass_sooner():
+    def first_right(m):
+        tags = _walkers(m, 40.0, compass_off_deg=(0.0, 0.0))
+        return next(i for i, tg in enumerate(tags) if tg["v0"].watch_id == "w0" and tg["v1"].watch_id == "w1")
+
+    assert first_right(make_matcher("learned", heading_prior_steps=3)) < first_right(make_matcher("learned"))
+    with pytest.raises(ValueError, match="heading_prior_steps"):
+        make_matcher("learned", heading_prior_steps=-1)
+    with pytest.raises(ValueError, match="posture_weight"):
+        make_matcher("learned", posture_weight=0)
