@@ -97,3 +97,28 @@ def test_a_compass_prior_tags_a_chest_compass_sooner():
         make_matcher("learned", heading_prior_steps=-1)
     with pytest.raises(ValueError, match="posture_weight"):
         make_matcher("learned", posture_weight=0)
+
+
+def test_a_newcomer_is_tagged_sooner_when_the_other_watches_are_claimed():
+    """19 people tagged for two minutes, then the 20th enters: only one watch is still free for them."""
+    from test_fusion_pairwise import _people
+
+    from fusion.types import POSTURES
+
+    n, steps, late = 20, 140, 120
+    _, video, watch = _people(3, n, steps, noise=0.1)
+
+    def first_right(exclusion: bool) -> int | None:
+        m = make_matcher("learned", exclusion=exclusion, tag_threshold_nats=0.0)
+        for k in range(steps):
+            for i in range(n):
+                m.add_watch(WatchObs(float(k), f"w{i}", POSTURES[watch[i][k]]))
+            obs = [VideoObs(float(k), f"v{i}", POSTURES[video[i][k]]) for i in range(n) if i < n - 1 or k >= late]
+            tags = m.add_video_step(float(k), obs)
+            if k >= late and tags[f"v{n - 1}"].watch_id == f"w{n - 1}":
+                return k - late
+        return None
+
+    with_exclusion, without = first_right(True), first_right(False)
+    assert with_exclusion is not None and without is not None
+    assert with_exclusion < without
