@@ -122,3 +122,44 @@ def test_a_newcomer_is_tagged_sooner_when_the_other_watches_are_claimed():
     with_exclusion, without = first_right(True), first_right(False)
     assert with_exclusion is not None and without is not None
     assert with_exclusion < without
+
+
+def test_pets_id_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
+    import argparse
+
+    from drivers.datasets import PETS_GT
+    from gcs.lab.evals import pets_id
+
+    p = argparse.ArgumentParser()
+    pets_id.add_arguments(p)
+    assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT), "--train-seeds", "1,9"])) == 2
+    assert "held out" in capsys.readouterr().out
+    assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT), "--choose-seeds", "4"])) == 2
+    assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT), "--methods", "nearest"])) == 2
+    assert "unknown method" in capsys.readouterr().out
+    assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
+    assert "no tracks" in capsys.readouterr().out
+
+
+def test_weights_fitted_on_pets_people_are_positive_and_discounted_for_persistence():
+    import tomllib
+
+    from drivers.datasets import PETS_GT
+    from drivers.sim.scenario import SCENARIO_DIR
+    from gcs.lab.evals.motion_terms import learn, pair_features
+    from gcs.lab.evals.pets_id import WEIGHTED, fit_weights
+
+    sc = tomllib.loads((SCENARIO_DIR / "pets09.toml").read_text())
+    gt = np.loadtxt(PETS_GT, delimiter=",", ndmin=2)
+    tracks = gt[gt[:, 6] != 0].copy()
+    people = set(int(i) for i in tracks[:, 1])
+    # the posture pairs line up: a track's walk/stand agrees with its own watch's far more than with others'
+    f = pair_features(sc, gt, tracks, 1, people, 2.0, 0.4)
+    (v0, w0), (v1, w1) = f["posture"]
+    assert np.nanmean(v0 == w0) > 0.8 > np.nanmean(v1 == w1) + 0.1
+    terms = learn(sc, gt, tracks, [1], people)
+    weights, info = fit_weights(sc, gt, tracks, [1], people, terms)
+    assert set(weights) == set(WEIGHTED)
+    for k in ("turn", "posture"):
+        beta, tau = info[k]
+        assert beta > 0 and tau > 1.0 and weights[k] == pytest.approx(beta / tau)
