@@ -4,8 +4,8 @@
 
 - Motion terms (`motion_terms`, fusion/motion_terms.py) each at its own weight, set where they are
   learned (`gcs eval pets-id`: a logistic fit of the per-step ratios of one person against two, then
-  each weight discounted by the term's effective sample rate — a term whose ratio one second later is
-  correlated rho with this one adds (1 - rho) / (1 + rho) of an independent proof per second).
+  each coefficient divided by the term's autocorrelation time along a pair: a ratio that persists tau
+  seconds adds one independent proof per tau seconds, not per second).
 - The compass. A wrist watch's axis points anywhere, so the compass is not compared with the direction
   of travel directly: each (track, watch) pair learns their constant difference online (the circular
   mean of its past walking steps, aerotag's `learn_heading_offset`) and scores a new step against it.
@@ -80,10 +80,13 @@ class LearnedMatcher(PairwiseMatcher):
             tag = self.assigned.get(self._track_at[int(r)])
             if tag is not None and tag.watch_id is not None and tag.confidence >= self.tagged_conf:
                 held[i] = col_of.get(self._w[tag.watch_id], -1)
-        claimed = held >= 0
-        if not claimed.any():
+        if (held < 0).all():
             return ev, unknown
-        # the watches the others hold confidently, less the one this track holds itself
-        n_free = len(cols) - int(claimed.sum()) + claimed.astype(int)
+        # the distinct watches the step's other tracks hold confidently are not free for this one
+        cols_held, count = np.unique(held[held >= 0], return_counts=True)
+        only_mine = np.zeros(len(rows), bool)
+        mine = held >= 0
+        only_mine[mine] = count[np.searchsorted(cols_held, held[mine])] == 1
+        n_free = len(cols) - len(cols_held) + only_mine
         free_bar = np.array([self._unknown_nats(int(max(k, 1))) for k in n_free])
         return ev, np.minimum(unknown, free_bar)
