@@ -1,0 +1,257 @@
+"""`sticky`: calibrated's two hidden-Markov explanations, with classifier errors that come in runs.
+
+`calibrated` compares H1 "one true-posture chain seen by both sides" against H0 "two independent
+chains" and assumes each side's label errs afresh every step. A posture classifier that is wrong
+tends to stay wrong for a few windows (one confusing stretch of motion spans several): under H1 a
+5-s run of a wrong label on one side costs five steps of disagreement, while H0 explains it as a
+short posture of that side's own. So here each side also carries a hidden error state:
+
+- ok: the label follows the true posture through the side's confusion matrix;
+- stuck: the classifier repeats one label whatever the truth (the label it had when it got stuck,
+  drawn from the label frequencies).
+
+ok -> stuck with probability s, stuck -> ok with probability r (mean run 1 / r steps), per side. A
+label emitted on entering "stuck" has probability q(l) = pi(l); staying stuck, the same label as the
+step before. The emission depends on the error state's transition, so each side's step is a 2 x 2
+matrix M[e, e'](x') of transition times emission. The chains per pair and lag (H1) run over
+(e_video, e_watch, true posture) = 2 x 2 x 4 states, per track and per watch and lag (H0) over
+(e, true posture) = 2 x 4. A run of wrong labels is then one entry into "stuck" (paid once, under
+either hypothesis) and a few cheap steps of staying: about one piece of evidence, not five.
+
+Learned online, from the pairs tagged with confidence (under H1 the two sides tell a stuck run from a
+real posture: only a shared change is one), as expected counts on Dirichlet priors: the posture
+transition matrix, each side's error-state chain (s and r: how often and how long a classifier is
+stuck) and each side's confusion while ok. Nothing is fixed to the simulator's settings; the priors
+are weak (docs/fusion.md). Everything else (clock lag marginalised, switch recursion, the unknown
+gate "a tag must be likelier than every other explanation together", continuity, heading) is
+calibrated's and aerotag's.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fusion.identity import VideoObs
+from fusion.methods.aerotag import _NP
+from fusion.methods.calibrated import CalibratedMatcher, _dirichlet
+
+
+def _chain(start: float, end: float) -> np.ndarray:
+    return np.array([[1.0 - start, start], [end, 1.0 - end]])
+
+
+class StickyMatcher(CalibratedMatcher):
+    name = "sticky"
+
+    def __init__(self, *, stuck_prior: float = 0.05, unstick_prior: float = 0.3, stuck_pseudo: float = 20.0,
+                 correct_prior: float = 0.9, robust: float = 0.1, learn_stuck: bool = True, **kw) -> None:
+        if not 0 < stuck_prior < 1 or not 0 < unstick_prior < 1:
+            raise ValueError("stuck_prior and unstick_prior must be in (0, 1)")
+        if stuck_pseudo <= 0:
+            raise ValueError("stuck_pseudo must be > 0")
+        # Beta counts per side (video, watch), rows ok / stuck, columns to ok / to stuck
+        self._err_n = [_chain(stuck_prior, unstick_prior) * stuck_pseudo for _ in range(2)]
+        self.learn_stuck = bool(learn_stuck)
+        self._prev_pv = np.full((0, _NP), np.nan)
+        self._t_query = 0.0
+        super().__init__(correct_prior=correct_prior, robust=robust, **kw)
+        nl = len(self.lags)
+        self.F1 = np.zeros((0, 0, nl, 2, 2, _NP))  # H1: (track row, watch, lag, e_video, e_watch, x)
+        self.Fv = np.zeros((0, 2, _NP))  # H0 video: (track row, e, x)
+        self.Fw = np.zeros((0, nl, 2, _NP))  # H0 watch: (watch, lag, e, x)
+
+    # ------------------------------------------------------------ the model
+    def _refresh_model(self) -> None:
+        super()._refresh_model()
+        self.Ev, self.Ew = (n / n.sum(axis=1, keepdims=True) for n in self._err_n)
+        sv, sw = (np.array([e[1, 0], e[0, 1]]) / (e[1, 0] + e[0, 1]) for e in (self.Ev, self.Ew))
+        self.stat_v = sv[:, None] * self.stationary[None, :]  # (2, P)
+        self.stat_w = sw[:, None] * self.stationary[None, :]
+        self._sw = sw
+
+    def stuck_chain(self, side: str) -> np.ndarray:
+        """Learned error-state chain, rows ok / stuck, columns to ok / to stuck."""
+        return (self.Ev if side == "video" else self.Ew).copy()
+
+    def mean_run_steps(self, side: str) -> float:
+        """Learned mean length of a run of errors (steps)."""
+        return float(1.0 / (self.Ev if side == "video" else self.Ew)[1, 0])
+
+    # ------------------------------------------------------------ storage
+    def _on_new_watch(self, watch_id: str) -> None:
+        # CalibratedMatcher._on_new_watch assumes its own shapes: grow ours here instead
+        super(CalibratedMatcher, self)._on_new_watch(watch_id)
+        nl = len(self.lags)
+        self.Fw = np.concatenate([self.Fw, np.broadcast_to(self.stat_w, (1, nl, 2, _NP))])
+        rows = self.F1.shape[0]
+        col = self.Fv[:, None, None, :, None, :] * self._sw[None, None, None, None, :, None]
+        col = np.broadcast_to(col, (rows, 1, nl, 2, 2, _NP))
+        self.F1 = np.concatenate([self.F1, col], axis=1)
+
+    def _new_row(self, track_id: str) -> int:
+        r = super()._new_row(track_id)
+        if r >= len(self._prev_pv):
+            grow = np.full((max(16, len(self._prev_pv)), _NP), np.nan)
+            self._prev_pv = np.concatenate([self._prev_pv, grow])
+        return r
+
+    def _grow(self) -> None:
+        need = self.C.shape[0]
+        have = self.F1.shape[0]
+        if need > have:
+            nw, nl = self.F1.shape[1], len(self.lags)
+            self.F1 = np.concatenate([self.F1, np.zeros((need - have, nw, nl, 2, 2, _NP))])
+            self.Fv = np.concatenate([self.Fv, np.zeros((need - have, 2, _NP))])
+            self._started = np.concatenate([self._started, np.zeros(need - have, bool)])
+
+    def _ensure_row(self, o: VideoObs) -> int:
+        fresh = o.track_id not in self._row
+        r = super(CalibratedMatcher, self)._ensure_row(o)
+        if fresh:
+            self._grow()
+            pred = self.tracks[o.track_id].predecessor
+            pr = self._row.get(pred) if pred is not None else None
+            if pr is not None:
+                self.F1[r], self.Fv[r] = self.F1[pr], self.Fv[pr]
+                self._prev_pv[r] = self._prev_pv[pr]
+            else:
+                self.Fv[r] = self.stat_v
+                sv = self.stat_v.sum(axis=1)
+                # the watch's past informs the pair; the track brings none
+                self.F1[r] = sv[None, None, :, None, None] * self.Fw[:, :, None, :, :]
+        return r
+
+    # ------------------------------------------------------------ emissions
+    def _watch_vectors(self, t_s: float) -> np.ndarray:
+        self._t_query = t_s  # the step whose watch labels these are: the step before is one back
+        return super()._watch_vectors(t_s)
+
+    def _step_matrices(self, obs: np.ndarray, prev: np.ndarray, conf: np.ndarray, chain: np.ndarray,
+                       pi: np.ndarray) -> np.ndarray:
+        """(..., 2, 2, P): M[e, e'](x') = P(e -> e') p(label | e -> e', x'), in one scale (virtual
+        evidence over pi: a hard label l weighs 1 / pi(l)); ones times the chain where a side said nothing."""
+        o = np.nan_to_num(obs[..., :_NP]) / pi
+        e_ok = o @ conf.T  # (..., P)
+        miss = np.isnan(obs[..., 0])
+        e_ok[miss] = 1.0
+        # entering "stuck": a label drawn from pi, so sum_l o(l) / pi(l) pi(l) = 1; staying: the same
+        # label as the step before (unknown before: drawn from pi again)
+        same = (o * np.nan_to_num(prev[..., :_NP], nan=0.0)).sum(axis=-1)
+        same[np.isnan(prev[..., 0]) | miss] = 1.0
+        m = np.empty(obs.shape[:-1] + (2, 2, _NP))
+        m[..., 0, 0, :] = chain[0, 0] * e_ok
+        m[..., 1, 0, :] = chain[1, 0] * e_ok
+        m[..., 0, 1, :] = chain[0, 1]
+        m[..., 1, 1, :] = chain[1, 1] * same[..., None]
+        scale = np.maximum(m.max(axis=(-3, -2, -1), keepdims=True), 1e-300)  # cancels in the ratio
+        return m / scale
+
+    @staticmethod
+    def _through(g: np.ndarray, m: np.ndarray, axis: int) -> np.ndarray:
+        """Apply a side's 2 x 2 step matrices along the error axis `axis` (-3 video, -2 watch) of the
+        predicted state g (..., 2, 2, P) or (..., 2, P)."""
+        if axis == -3:  # g (..., ev, ew, x); m (..., ev, ev', x) broadcast over ew
+            a = g[..., 0:1, :, :] * m[..., 0, :, None, :] + g[..., 1:2, :, :] * m[..., 1, :, None, :]
+            return a
+        a = g[..., :, 0:1, :] * m[..., None, 0, :, :] + g[..., :, 1:2, :] * m[..., None, 1, :, :]
+        return a
+
+    # ------------------------------------------------------------ evidence
+    def _step_lr(self, step, rows, pv, pw, pi) -> np.ndarray:
+        T = self.T
+        nw, nl = pw.shape[:2]
+        a = len(step)
+        pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
+        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (a, 2, 2, P)
+        mw = self._step_matrices(pw, pw_prev, self.Cw, self.Ew, pi)  # (W, L, 2, 2, P)
+        prev1 = self.F1[rows]
+        g = prev1 @ T  # (a, W, L, 2, 2, P)
+        h = self._through(g, mv[:, None, None], -3)
+        h = self._through(h, mw[None], -2)
+        num = h.sum(axis=(-3, -2, -1))  # (a, W, L)
+        prev_v = self.Fv[rows]
+        gv = prev_v @ T  # (a, 2, P)
+        hv = gv[:, 0:1] * mv[:, 0] + gv[:, 1:2] * mv[:, 1]  # (a, 2, P)
+        denv = hv.sum(axis=(-2, -1))
+        gw = self.Fw @ T
+        hw = gw[..., 0:1, :] * mw[..., 0, :, :] + gw[..., 1:2, :] * mw[..., 1, :, :]
+        denw = hw.sum(axis=(-2, -1))
+        self.F1[rows] = h / np.maximum(num[..., None, None, None], 1e-300)
+        self.Fv[rows] = hv / np.maximum(denv[:, None, None], 1e-300)
+        self.Fw = hw / np.maximum(denw[..., None, None], 1e-300)
+        if self.learn:
+            self._learn_sticky(step, rows, pv, pw, pw_prev, prev1, mv, mw, pi)
+        seen = ~np.isnan(pv[:, 0])
+        self._prev_pv[rows[seen]] = pv[seen]
+        lr = num / np.maximum(denv[:, None, None] * denw[None], 1e-300)
+        return self._robust(lr)
+
+    def _provisional_lr(self, obs, rows, pw, lag, pi) -> np.ndarray:
+        T = self.T
+        pv = self._posture_matrix(obs)
+        nw = pw.shape[0]
+        cols = np.arange(nw)[None, :]
+        pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
+        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (m, 2, 2, P)
+        mw = self._step_matrices(pw[cols, lag], pw_prev[cols, lag], self.Cw, self.Ew, pi)  # (m, W, 2, 2, P)
+        g = self.F1[rows[:, None], cols, lag] @ T  # (m, W, 2, 2, P)
+        h = self._through(self._through(g, mv[:, None], -3), mw, -2)
+        num = h.sum(axis=(-3, -2, -1))
+        gv = self.Fv[rows] @ T
+        denv = (gv[:, 0:1] * mv[:, 0] + gv[:, 1:2] * mv[:, 1]).sum(axis=(-2, -1))
+        gw = self.Fw[cols, lag] @ T  # (m, W, 2, P)
+        denw = (gw[..., 0:1, :] * mw[..., 0, :, :] + gw[..., 1:2, :] * mw[..., 1, :, :]).sum(axis=(-2, -1))
+        return self._robust(num / np.maximum(denv[:, None] * denw, 1e-300))
+
+    def _learn_sticky(self, step, rows, pv, pw, pw_prev, prev1, mv, mw, pi) -> None:
+        """Expected counts (an online EM step on filtered posteriors) from the pairs tagged with
+        confidence: posture transitions, each side's error-state transitions, each side's confusion
+        while ok."""
+        idx, ws, lags = [], [], []
+        for i, o in enumerate(step):
+            tag = self.assigned.get(o.track_id)
+            if tag is None or tag.watch_id is None or tag.state != "tagged" or np.isnan(pv[i, 0]):
+                continue
+            w = self._w[tag.watch_id]
+            lag = self._lag_map[rows[i], w]
+            if np.isnan(pw[w, lag, 0]):
+                continue
+            idx.append(i)
+            ws.append(w)
+            lags.append(lag)
+        if not idx:
+            self._refresh_model()
+            return
+        i, w, lag = np.array(idx), np.array(ws), np.array(lags)
+        f = prev1[i, w, lag]  # (n, ev, ew, x)
+        # xi[n, ev, ew, x, ev', ew', x'] = f T(x, x') Mv[ev, ev'](x') Mw[ew, ew'](x')
+        xi = np.einsum("nabx,xy,nacy,nbdy->nabxcdy", f, self.T, mv[i], mw[w, lag], optimize=True)
+        z = xi.sum(axis=(1, 2, 3, 4, 5, 6), keepdims=True)
+        ok = (z > 0).ravel()
+        if not ok.any():
+            self._refresh_model()
+            return
+        xi = xi[ok] / z[ok]
+        self._trans_n += xi.sum(axis=(0, 1, 2, 4, 5))
+        if self.learn_stuck:
+            self._err_n[0] += xi.sum(axis=(0, 2, 3, 5, 6))
+            self._err_n[1] += xi.sum(axis=(0, 1, 3, 4, 6))
+        if self.learn_confusion:
+            post = xi.sum(axis=(1, 2, 3))  # (n, ev', ew', x')
+            for side, o_vec, C, g in ((0, pv[i][ok], self.Cv, post[:, 0].sum(axis=1)),
+                                      (1, pw[w, lag][ok], self.Cw, post[:, :, 0].sum(axis=1))):
+                # the label a side "really" output given the true posture while ok (a soft posterior
+                # spreads over labels: not every spread is an error)
+                r = (np.nan_to_num(o_vec[:, :_NP]) / pi)[:, None, :] * C[None]
+                r /= np.maximum(r.sum(axis=2, keepdims=True), 1e-300)
+                self._conf_n[side] += (g[:, :, None] * r).sum(axis=0)
+        self._refresh_model()
+
+
+class EagerStickyMatcher(StickyMatcher):
+    """`sticky-eager`: the same evidence, tagging the Hungarian's choice without the posterior gate,
+    for missions where everyone in view is known to wear a watch (the Table VII protocol)."""
+
+    name = "sticky-eager"
+
+    def __init__(self, *, tag_posterior: float = 1e-6, hold_posterior: float = 1e-6, **kw) -> None:
+        super().__init__(tag_posterior=tag_posterior, hold_posterior=hold_posterior, **kw)
