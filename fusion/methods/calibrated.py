@@ -195,6 +195,18 @@ class CalibratedMatcher(AeroTagMatcher):
         """The learned prior that a track wears none of the watches heard."""
         return float(self._nw_n[0] / self._nw_n.sum())
 
+    def _tag_posteriors(self, ev: np.ndarray, p0: float) -> np.ndarray:
+        """(a, n + 1): each step track's posterior of wearing each watch heard, last column none."""
+        # posterior over "wears watch w" (prior (1 - p0) / n each) and "wears none we hear" (p0):
+        # a tag must be likelier than every other explanation together, not merely the best one
+        base = np.concatenate([ev + np.log((1.0 - p0) / ev.shape[1]), np.full((len(ev), 1), np.log(p0))], 1)
+        post = self._softmax(base)
+        # a watch another track of this step holds is not free: one round of exclusivity (each
+        # track's prior for w times the chance that no other track wears w)
+        taken = post[:, :-1].sum(axis=0, keepdims=True) - post[:, :-1]
+        base[:, :-1] += np.log(np.clip(1.0 - taken, 1e-6, 1.0))
+        return self._softmax(base)
+
     def _assign(self, t_s, step, rows, extra) -> None:
         held = {o.track_id: self.assigned.get(o.track_id) for o in step}
         super()._assign(t_s, step, rows, extra)
@@ -203,16 +215,7 @@ class CalibratedMatcher(AeroTagMatcher):
             return
         cols = np.array(present)
         ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
-        p0 = self.no_watch_probability()
-        # posterior over "wears watch w" (prior (1 - p0) / n each) and "wears none we hear" (p0):
-        # a tag must be likelier than every other explanation together, not merely the best one
-        base = np.concatenate([ev + np.log((1.0 - p0) / len(cols)), np.full((len(step), 1), np.log(p0))], 1)
-        post = self._softmax(base)
-        # a watch another track of this step holds is not free: one round of exclusivity (each
-        # track's prior for w times the chance that no other track wears w)
-        taken = post[:, :-1].sum(axis=0, keepdims=True) - post[:, :-1]
-        base[:, :-1] += np.log(np.clip(1.0 - taken, 1e-6, 1.0))
-        post = self._softmax(base)
+        post = self._tag_posteriors(ev, self.no_watch_probability())
         col_of = {int(c): j for j, c in enumerate(cols)}
         for i, o in enumerate(step):
             tag = self.assigned.get(o.track_id)

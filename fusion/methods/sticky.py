@@ -35,56 +35,82 @@ from fusion.methods.aerotag import _NP
 from fusion.methods.calibrated import CalibratedMatcher, _dirichlet
 
 
-def _chain(start: float, end: float) -> np.ndarray:
-    return np.array([[1.0 - start, start], [end, 1.0 - end]])
+def _chain(start: float, advance: float, phases: int) -> np.ndarray:
+    """Error-state chain over (ok, stuck phase 1..K): ok -> stuck 1 with `start`; each phase held
+    with 1 - `advance`, then the next phase (after the last, ok again)."""
+    e = np.zeros((phases + 1, phases + 1))
+    e[0, 0], e[0, 1] = 1.0 - start, start
+    for k in range(1, phases + 1):
+        e[k, k] = 1.0 - advance
+        e[k, k + 1 if k < phases else 0] = advance
+    return e
 
 
 class StickyMatcher(CalibratedMatcher):
     name = "sticky"
 
     def __init__(self, *, stuck_prior: float = 0.05, unstick_prior: float = 0.3, stuck_pseudo: float = 20.0,
-                 correct_prior: float = 0.9, robust: float = 0.1, learn_stuck: bool = True, **kw) -> None:
+                 correct_prior: float = 0.9, robust: float = 0.1, learn_stuck: bool = True,
+                 out_of_view_floor: float = 0.05, sinkhorn_iters: int = 5, stuck_phases: int = 2,
+                 **kw) -> None:
         if not 0 < stuck_prior < 1 or not 0 < unstick_prior < 1:
             raise ValueError("stuck_prior and unstick_prior must be in (0, 1)")
         if stuck_pseudo <= 0:
             raise ValueError("stuck_pseudo must be > 0")
         # Beta counts per side (video, watch), rows ok / stuck, columns to ok / to stuck
-        self._err_n = [_chain(stuck_prior, unstick_prior) * stuck_pseudo for _ in range(2)]
+        if stuck_phases < 1:
+            raise ValueError("stuck_phases must be >= 1")
+        self.phases = int(stuck_phases)
+        # Beta counts per side (video, watch): [ok stays, ok gets stuck], [a phase holds, it advances]
+        adv = min(0.95, unstick_prior * self.phases)  # the same mean run, 1 / unstick_prior steps
+        self._err_n = [np.array([[1.0 - stuck_prior, stuck_prior], [1.0 - adv, adv]]) * stuck_pseudo
+                       for _ in range(2)]
         self.learn_stuck = bool(learn_stuck)
+        if not 0 < out_of_view_floor < 0.95 or sinkhorn_iters < 0:
+            raise ValueError("out_of_view_floor must be in (0, 0.95) and sinkhorn_iters >= 0")
+        self.out_of_view_floor, self.sinkhorn_iters = float(out_of_view_floor), int(sinkhorn_iters)
         self._prev_pv = np.full((0, _NP), np.nan)
         self._t_query = 0.0
         super().__init__(correct_prior=correct_prior, robust=robust, **kw)
         nl = len(self.lags)
-        self.F1 = np.zeros((0, 0, nl, 2, 2, _NP))  # H1: (track row, watch, lag, e_video, e_watch, x)
-        self.Fv = np.zeros((0, 2, _NP))  # H0 video: (track row, e, x)
-        self.Fw = np.zeros((0, nl, 2, _NP))  # H0 watch: (watch, lag, e, x)
+        ne = self.phases + 1
+        self.F1 = np.zeros((0, 0, nl, ne, ne, _NP))  # H1: (track row, watch, lag, e_video, e_watch, x)
+        self.Fv = np.zeros((0, ne, _NP))  # H0 video: (track row, e, x)
+        self.Fw = np.zeros((0, nl, ne, _NP))  # H0 watch: (watch, lag, e, x)
 
     # ------------------------------------------------------------ the model
     def _refresh_model(self) -> None:
         super()._refresh_model()
-        self.Ev, self.Ew = (n / n.sum(axis=1, keepdims=True) for n in self._err_n)
-        sv, sw = (np.array([e[1, 0], e[0, 1]]) / (e[1, 0] + e[0, 1]) for e in (self.Ev, self.Ew))
-        self.stat_v = sv[:, None] * self.stationary[None, :]  # (2, P)
+        chains, stats = [], []
+        for n in self._err_n:
+            start, adv = n[0, 1] / n[0].sum(), n[1, 1] / n[1].sum()
+            chains.append(_chain(start, adv, self.phases))
+            st = np.r_[1.0, np.full(self.phases, start / adv)]  # time in each state: ok 1, a phase s / h
+            stats.append(st / st.sum())
+        self.Ev, self.Ew = chains
+        sv, sw = stats
+        self.stat_v = sv[:, None] * self.stationary[None, :]  # (E, P)
         self.stat_w = sw[:, None] * self.stationary[None, :]
         self._sw = sw
 
     def stuck_chain(self, side: str) -> np.ndarray:
-        """Learned error-state chain, rows ok / stuck, columns to ok / to stuck."""
+        """Learned error-state chain, rows and columns ok, stuck phase 1..K."""
         return (self.Ev if side == "video" else self.Ew).copy()
 
     def mean_run_steps(self, side: str) -> float:
         """Learned mean length of a run of errors (steps)."""
-        return float(1.0 / (self.Ev if side == "video" else self.Ew)[1, 0])
+        return float(self.phases / (self.Ev if side == "video" else self.Ew)[1, 2 if self.phases > 1 else 0])
 
     # ------------------------------------------------------------ storage
     def _on_new_watch(self, watch_id: str) -> None:
         # CalibratedMatcher._on_new_watch assumes its own shapes: grow ours here instead
         super(CalibratedMatcher, self)._on_new_watch(watch_id)
         nl = len(self.lags)
-        self.Fw = np.concatenate([self.Fw, np.broadcast_to(self.stat_w, (1, nl, 2, _NP))])
+        ne = self.phases + 1
+        self.Fw = np.concatenate([self.Fw, np.broadcast_to(self.stat_w, (1, nl, ne, _NP))])
         rows = self.F1.shape[0]
         col = self.Fv[:, None, None, :, None, :] * self._sw[None, None, None, None, :, None]
-        col = np.broadcast_to(col, (rows, 1, nl, 2, 2, _NP))
+        col = np.broadcast_to(col, (rows, 1, nl, ne, ne, _NP))
         self.F1 = np.concatenate([self.F1, col], axis=1)
 
     def _new_row(self, track_id: str) -> int:
@@ -98,9 +124,9 @@ class StickyMatcher(CalibratedMatcher):
         need = self.C.shape[0]
         have = self.F1.shape[0]
         if need > have:
-            nw, nl = self.F1.shape[1], len(self.lags)
-            self.F1 = np.concatenate([self.F1, np.zeros((need - have, nw, nl, 2, 2, _NP))])
-            self.Fv = np.concatenate([self.Fv, np.zeros((need - have, 2, _NP))])
+            nw, nl, ne = self.F1.shape[1], len(self.lags), self.phases + 1
+            self.F1 = np.concatenate([self.F1, np.zeros((need - have, nw, nl, ne, ne, _NP))])
+            self.Fv = np.concatenate([self.Fv, np.zeros((need - have, ne, _NP))])
             self._started = np.concatenate([self._started, np.zeros(need - have, bool)])
 
     def _ensure_row(self, o: VideoObs) -> int:
@@ -127,33 +153,39 @@ class StickyMatcher(CalibratedMatcher):
 
     def _step_matrices(self, obs: np.ndarray, prev: np.ndarray, conf: np.ndarray, chain: np.ndarray,
                        pi: np.ndarray) -> np.ndarray:
-        """(..., 2, 2, P): M[e, e'](x') = P(e -> e') p(label | e -> e', x'), in one scale (virtual
-        evidence over pi: a hard label l weighs 1 / pi(l)); ones times the chain where a side said nothing."""
+        """(..., E, E, P): M[e, e'](x') = P(e -> e') p(label | e -> e', x'), in one scale (virtual
+        evidence over pi: a hard label l weighs 1 / pi(l)); the chain alone where a side said nothing."""
         o = np.nan_to_num(obs[..., :_NP]) / pi
         e_ok = o @ conf.T  # (..., P)
         miss = np.isnan(obs[..., 0])
         e_ok[miss] = 1.0
-        # entering "stuck": a label drawn from pi, so sum_l o(l) / pi(l) pi(l) = 1; staying: the same
-        # label as the step before (unknown before: drawn from pi again)
+        # getting stuck: on a label drawn from pi, so sum_l o(l) / pi(l) pi(l) = 1; staying stuck: the
+        # same label as the step before (unknown before: drawn from pi again)
         same = (o * np.nan_to_num(prev[..., :_NP], nan=0.0)).sum(axis=-1)
         same[np.isnan(prev[..., 0]) | miss] = 1.0
-        m = np.empty(obs.shape[:-1] + (2, 2, _NP))
-        m[..., 0, 0, :] = chain[0, 0] * e_ok
-        m[..., 1, 0, :] = chain[1, 0] * e_ok
-        m[..., 0, 1, :] = chain[0, 1]
-        m[..., 1, 1, :] = chain[1, 1] * same[..., None]
+        ne = chain.shape[0]
+        m = np.empty(obs.shape[:-1] + (ne, ne, _NP))
+        m[..., :, 0, :] = chain[:, 0, None] * e_ok[..., None, :]
+        m[..., 0, 1:, :] = chain[0, 1:, None]
+        m[..., 1:, 1:, :] = chain[1:, 1:, None] * same[..., None, None, None]
         scale = np.maximum(m.max(axis=(-3, -2, -1), keepdims=True), 1e-300)  # cancels in the ratio
         return m / scale
 
     @staticmethod
     def _through(g: np.ndarray, m: np.ndarray, axis: int) -> np.ndarray:
-        """Apply a side's 2 x 2 step matrices along the error axis `axis` (-3 video, -2 watch) of the
-        predicted state g (..., 2, 2, P) or (..., 2, P)."""
-        if axis == -3:  # g (..., ev, ew, x); m (..., ev, ev', x) broadcast over ew
-            a = g[..., 0:1, :, :] * m[..., 0, :, None, :] + g[..., 1:2, :, :] * m[..., 1, :, None, :]
-            return a
-        a = g[..., :, 0:1, :] * m[..., None, 0, :, :] + g[..., :, 1:2, :] * m[..., None, 1, :, :]
-        return a
+        """A side's step matrices m (..., E, E', P) applied along the error axis of the predicted
+        state g: axis -3 the video side of (..., Ev, Ew, P), -2 the watch side of (..., Ev, Ew, P) or
+        the one side of (..., E, P)."""
+        out = None
+        for e in range(m.shape[-3]):
+            if axis == -3:
+                t = g[..., e:e + 1, :, :] * m[..., e, :, None, :]
+            elif g.ndim == m.ndim:
+                t = g[..., :, e:e + 1, :] * m[..., None, e, :, :]
+            else:
+                t = g[..., e:e + 1, :] * m[..., e, :, :]
+            out = t if out is None else out + t
+        return out
 
     # ------------------------------------------------------------ evidence
     def _step_lr(self, step, rows, pv, pw, pi) -> np.ndarray:
@@ -161,19 +193,19 @@ class StickyMatcher(CalibratedMatcher):
         nw, nl = pw.shape[:2]
         a = len(step)
         pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
-        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (a, 2, 2, P)
-        mw = self._step_matrices(pw, pw_prev, self.Cw, self.Ew, pi)  # (W, L, 2, 2, P)
+        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (a, E, E, P)
+        mw = self._step_matrices(pw, pw_prev, self.Cw, self.Ew, pi)  # (W, L, E, E, P)
         prev1 = self.F1[rows]
-        g = prev1 @ T  # (a, W, L, 2, 2, P)
+        g = prev1 @ T  # (a, W, L, Ev, Ew, P)
         h = self._through(g, mv[:, None, None], -3)
         h = self._through(h, mw[None], -2)
         num = h.sum(axis=(-3, -2, -1))  # (a, W, L)
         prev_v = self.Fv[rows]
         gv = prev_v @ T  # (a, 2, P)
-        hv = gv[:, 0:1] * mv[:, 0] + gv[:, 1:2] * mv[:, 1]  # (a, 2, P)
+        hv = self._through(gv, mv, -2)  # (a, E, P)
         denv = hv.sum(axis=(-2, -1))
         gw = self.Fw @ T
-        hw = gw[..., 0:1, :] * mw[..., 0, :, :] + gw[..., 1:2, :] * mw[..., 1, :, :]
+        hw = self._through(gw, mw, -2)
         denw = hw.sum(axis=(-2, -1))
         self.F1[rows] = h / np.maximum(num[..., None, None, None], 1e-300)
         self.Fv[rows] = hv / np.maximum(denv[:, None, None], 1e-300)
@@ -191,15 +223,15 @@ class StickyMatcher(CalibratedMatcher):
         nw = pw.shape[0]
         cols = np.arange(nw)[None, :]
         pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
-        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (m, 2, 2, P)
-        mw = self._step_matrices(pw[cols, lag], pw_prev[cols, lag], self.Cw, self.Ew, pi)  # (m, W, 2, 2, P)
-        g = self.F1[rows[:, None], cols, lag] @ T  # (m, W, 2, 2, P)
+        mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (m, E, E, P)
+        mw = self._step_matrices(pw[cols, lag], pw_prev[cols, lag], self.Cw, self.Ew, pi)  # (m, W, E, E, P)
+        g = self.F1[rows[:, None], cols, lag] @ T  # (m, W, E, E, P)
         h = self._through(self._through(g, mv[:, None], -3), mw, -2)
         num = h.sum(axis=(-3, -2, -1))
         gv = self.Fv[rows] @ T
-        denv = (gv[:, 0:1] * mv[:, 0] + gv[:, 1:2] * mv[:, 1]).sum(axis=(-2, -1))
-        gw = self.Fw[cols, lag] @ T  # (m, W, 2, P)
-        denw = (gw[..., 0:1, :] * mw[..., 0, :, :] + gw[..., 1:2, :] * mw[..., 1, :, :]).sum(axis=(-2, -1))
+        denv = self._through(gv, mv, -2).sum(axis=(-2, -1))
+        gw = self.Fw[cols, lag] @ T  # (m, W, E, P)
+        denw = self._through(gw, mw, -2).sum(axis=(-2, -1))
         return self._robust(num / np.maximum(denv[:, None] * denw, 1e-300))
 
     def _learn_sticky(self, step, rows, pv, pw, pw_prev, prev1, mv, mw, pi) -> None:
@@ -233,8 +265,9 @@ class StickyMatcher(CalibratedMatcher):
         xi = xi[ok] / z[ok]
         self._trans_n += xi.sum(axis=(0, 1, 2, 4, 5))
         if self.learn_stuck:
-            self._err_n[0] += xi.sum(axis=(0, 2, 3, 5, 6))
-            self._err_n[1] += xi.sum(axis=(0, 1, 3, 4, 6))
+            for side, e in ((0, xi.sum(axis=(0, 2, 3, 5, 6))), (1, xi.sum(axis=(0, 1, 3, 4, 6)))):
+                hold = np.trace(e[1:, 1:])
+                self._err_n[side] += np.array([[e[0, 0], e[0, 1]], [hold, e[1:].sum() - hold]])
         if self.learn_confusion:
             post = xi.sum(axis=(1, 2, 3))  # (n, ev', ew', x')
             for side, o_vec, C, g in ((0, pv[i][ok], self.Cv, post[:, 0].sum(axis=1)),
@@ -245,6 +278,30 @@ class StickyMatcher(CalibratedMatcher):
                 r /= np.maximum(r.sum(axis=2, keepdims=True), 1e-300)
                 self._conf_n[side] += (g[:, :, None] * r).sum(axis=0)
         self._refresh_model()
+
+    # ------------------------------------------------------------ assignment
+    def _tag_posteriors(self, ev: np.ndarray, p0: float) -> np.ndarray:
+        """(a, n + 1): each step track's posterior of wearing each watch heard, last column none.
+
+        Both sides have a "nobody" explanation: a track may wear none of the watches heard (odds
+        p0 / (1 - p0) against one of the n), and a watch may be worn by nobody in view (odds q / (1 - q)
+        against one of the a tracks). q is what the step implies, not a setting: of n watches heard, the
+        a tracks wear about a (1 - p0), so the share out of view is 1 - a (1 - p0) / n. Sinkhorn
+        scaling of that table (each track's row and each watch's column a distribution) approximates
+        the matching's marginals: a watch whose wearer is out of view is not free for the taking.
+        """
+        a, n = ev.shape
+        q = float(np.clip(1.0 - a * (1.0 - p0) / n, self.out_of_view_floor, 0.95))
+        logk = np.empty((a + 1, n + 1))
+        logk[:a, :n] = ev - ev.max()
+        logk[:a, n] = np.log(n * p0 / (1.0 - p0)) - ev.max()
+        logk[a, :n] = np.log(a * q / (1.0 - q)) - ev.max()
+        logk[a, n] = -np.inf
+        for _ in range(self.sinkhorn_iters):
+            logk[:a] -= np.logaddexp.reduce(logk[:a], axis=1, keepdims=True)
+            logk[:, :n] -= np.logaddexp.reduce(logk[:, :n], axis=0, keepdims=True)
+        logk[:a] -= np.logaddexp.reduce(logk[:a], axis=1, keepdims=True)
+        return np.exp(logk[:a])
 
 
 class EagerStickyMatcher(StickyMatcher):
