@@ -31,10 +31,10 @@ METHODS: dict[str, str] = {
     "calibrated-eager": "fusion.methods.calibrated:EagerCalibratedMatcher",
     "learned": "fusion.methods.learned:LearnedMatcher",
     "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
-    "sticky": "fusion.methods.sticky:StickyMatcher",
-    "sticky-eager": "fusion.methods.sticky:EagerStickyMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",
+    "sticky": "fusion.methods.sticky:StickyMatcher",
+    "sticky-eager": "fusion.methods.sticky:EagerStickyMatcher",
 }
 DEFAULT_METHOD = "aerotag"
 

@@ -12,7 +12,7 @@ from fusion.identity_sim import SimSetting, event_dict, run_matcher, score, simu
 
 def test_registry_names_every_method_and_rejects_others_with_the_list():
     assert set(METHODS) == {"aerotag", "bystander", "calibrated", "calibrated-eager", "learned", "pairwise",
-                            "paper-posture", "paper-trajectory"}
+                            "paper-posture", "paper-trajectory", "sticky", "sticky-eager"}
     for name in METHODS:
         assert make_matcher(name).name == name
     with pytest.raises(ValueError, match="aerotag, bystander, calibrated, calibrated-eager, learned, pairwise, paper-posture, "

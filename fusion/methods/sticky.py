@@ -74,7 +74,9 @@ class StickyMatcher(CalibratedMatcher):
         super().__init__(correct_prior=correct_prior, robust=robust, **kw)
         nl = len(self.lags)
         ne = self.phases + 1
-        self.F1 = np.zeros((0, 0, nl, ne, ne, _NP))  # H1: (track row, watch, lag, e_video, e_watch, x)
+        # H1: (watch, lag, track row, e_video, e_watch, x); watch and lag first, so that the watch's
+        # step is one batched product per (watch, lag) over every track
+        self.F1 = np.zeros((0, nl, 0, ne, ne, _NP))
         self.Fv = np.zeros((0, ne, _NP))  # H0 video: (track row, e, x)
         self.Fw = np.zeros((0, nl, ne, _NP))  # H0 watch: (watch, lag, e, x)
 
@@ -108,10 +110,10 @@ class StickyMatcher(CalibratedMatcher):
         nl = len(self.lags)
         ne = self.phases + 1
         self.Fw = np.concatenate([self.Fw, np.broadcast_to(self.stat_w, (1, nl, ne, _NP))])
-        rows = self.F1.shape[0]
-        col = self.Fv[:, None, None, :, None, :] * self._sw[None, None, None, None, :, None]
-        col = np.broadcast_to(col, (rows, 1, nl, ne, ne, _NP))
-        self.F1 = np.concatenate([self.F1, col], axis=1)
+        rows = self.F1.shape[2]
+        col = self.Fv[None, None, :, :, None, :] * self._sw[None, None, None, None, :, None]
+        col = np.broadcast_to(col, (1, nl, rows, ne, ne, _NP))
+        self.F1 = np.concatenate([self.F1, col], axis=0)
 
     def _new_row(self, track_id: str) -> int:
         r = super()._new_row(track_id)
@@ -122,10 +124,10 @@ class StickyMatcher(CalibratedMatcher):
 
     def _grow(self) -> None:
         need = self.C.shape[0]
-        have = self.F1.shape[0]
+        have = self.F1.shape[2]
         if need > have:
-            nw, nl, ne = self.F1.shape[1], len(self.lags), self.phases + 1
-            self.F1 = np.concatenate([self.F1, np.zeros((need - have, nw, nl, ne, ne, _NP))])
+            nw, nl, ne = self.F1.shape[0], len(self.lags), self.phases + 1
+            self.F1 = np.concatenate([self.F1, np.zeros((nw, nl, need - have, ne, ne, _NP))], axis=2)
             self.Fv = np.concatenate([self.Fv, np.zeros((need - have, ne, _NP))])
             self._started = np.concatenate([self._started, np.zeros(need - have, bool)])
 
@@ -137,13 +139,13 @@ class StickyMatcher(CalibratedMatcher):
             pred = self.tracks[o.track_id].predecessor
             pr = self._row.get(pred) if pred is not None else None
             if pr is not None:
-                self.F1[r], self.Fv[r] = self.F1[pr], self.Fv[pr]
+                self.F1[:, :, r], self.Fv[r] = self.F1[:, :, pr], self.Fv[pr]
                 self._prev_pv[r] = self._prev_pv[pr]
             else:
                 self.Fv[r] = self.stat_v
                 sv = self.stat_v.sum(axis=1)
                 # the watch's past informs the pair; the track brings none
-                self.F1[r] = sv[None, None, :, None, None] * self.Fw[:, :, None, :, :]
+                self.F1[:, :, r] = sv[None, None, :, None, None] * self.Fw[:, :, None, :, :]
         return r
 
     # ------------------------------------------------------------ emissions
@@ -187,19 +189,40 @@ class StickyMatcher(CalibratedMatcher):
             out = t if out is None else out + t
         return out
 
+    def _watch_step(self, mw: np.ndarray) -> np.ndarray:
+        """(..., Ew P, Ew P): the posture chain's step, then the watch's step matrices, as one matrix
+        over (e_watch, x) per watch and lag."""
+        ne = mw.shape[-2]
+        g = self.T[None, :, None, :] * mw[..., :, None, :, :]
+        # g[..., ew, x, ew', x'] = T(x, x') Mw[ew, ew'](x')
+        return g.reshape(*mw.shape[:-3], ne * _NP, ne * _NP)
+
+    def _watch_then_video(self, f: np.ndarray, gw: np.ndarray, mv: np.ndarray) -> np.ndarray:
+        """f (W, L, a, Ev, Ew, P) one step on: gw (W, L, Ew P, Ew P) per watch and lag, then the video
+        side's step matrices mv (a, Ev, Ev', P)."""
+        nw, nl, a, ne = f.shape[:4]
+        g = f.reshape(nw, nl, a * ne, ne * _NP) @ gw  # one batched product per (watch, lag)
+        return self._video_step(g.reshape(f.shape), mv)
+
+    def _video_step(self, g: np.ndarray, mv: np.ndarray) -> np.ndarray:
+        """g (..., a, Ev, Ew, P) through mv (a, Ev, Ev', P): an error state either holds or moves one
+        on (ok -> stuck 1 -> ... -> stuck K -> ok), so each new state has two sources."""
+        ne = mv.shape[1]
+        src = np.r_[ne - 1, np.arange(ne - 1)]  # the state before e' in the cycle
+        keep = mv[:, np.arange(ne), np.arange(ne)]  # (a, Ev', P)
+        move = mv[:, src, np.arange(ne)]
+        return g * keep[:, :, None, :] + g[..., src, :, :] * move[:, :, None, :]
+
     # ------------------------------------------------------------ evidence
     def _step_lr(self, step, rows, pv, pw, pi) -> np.ndarray:
         T = self.T
-        nw, nl = pw.shape[:2]
-        a = len(step)
         pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
         mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (a, E, E, P)
         mw = self._step_matrices(pw, pw_prev, self.Cw, self.Ew, pi)  # (W, L, E, E, P)
-        prev1 = self.F1[rows]
-        g = prev1 @ T  # (a, W, L, Ev, Ew, P)
-        h = self._through(g, mv[:, None, None], -3)
-        h = self._through(h, mw[None], -2)
-        num = h.sum(axis=(-3, -2, -1))  # (a, W, L)
+        sel = self._as_index(rows)
+        prev1 = self.F1[:, :, sel]  # (W, L, a, Ev, Ew, P)
+        h = self._watch_then_video(prev1, self._watch_step(mw), mv)
+        num = h.sum(axis=(-3, -2, -1))  # (W, L, a)
         prev_v = self.Fv[rows]
         gv = prev_v @ T  # (a, 2, P)
         hv = self._through(gv, mv, -2)  # (a, E, P)
@@ -207,11 +230,13 @@ class StickyMatcher(CalibratedMatcher):
         gw = self.Fw @ T
         hw = self._through(gw, mw, -2)
         denw = hw.sum(axis=(-2, -1))
-        self.F1[rows] = h / np.maximum(num[..., None, None, None], 1e-300)
+        if self.learn:  # before the filters move on: it reads their previous state
+            self._learn_sticky(step, rows, pv, pw, pw_prev, prev1, mv, mw, pi)
+        h /= np.maximum(num[..., None, None, None], 1e-300)
+        self.F1[:, :, sel] = h
+        num = num.transpose(2, 0, 1)  # (a, W, L)
         self.Fv[rows] = hv / np.maximum(denv[:, None, None], 1e-300)
         self.Fw = hw / np.maximum(denw[..., None, None], 1e-300)
-        if self.learn:
-            self._learn_sticky(step, rows, pv, pw, pw_prev, prev1, mv, mw, pi)
         seen = ~np.isnan(pv[:, 0])
         self._prev_pv[rows[seen]] = pv[seen]
         lr = num / np.maximum(denv[:, None, None] * denw[None], 1e-300)
@@ -225,8 +250,10 @@ class StickyMatcher(CalibratedMatcher):
         pw_prev = self._store.lookup(self._t_query - self.evidence_step_s + self.lags, self.watch_tolerance_s)
         mv = self._step_matrices(pv, self._prev_pv[rows], self.Cv, self.Ev, pi)  # (m, E, E, P)
         mw = self._step_matrices(pw[cols, lag], pw_prev[cols, lag], self.Cw, self.Ew, pi)  # (m, W, E, E, P)
-        g = self.F1[rows[:, None], cols, lag] @ T  # (m, W, E, E, P)
-        h = self._through(self._through(g, mv[:, None], -3), mw, -2)
+        f = self.F1[cols, lag, rows[:, None]]  # (m, W, Ev, Ew, P)
+        ne = self.phases + 1
+        g = f.reshape(*f.shape[:2], ne, ne * _NP) @ self._watch_step(mw)
+        h = self._video_step(g.reshape(f.shape).transpose(1, 0, 2, 3, 4), mv).transpose(1, 0, 2, 3, 4)
         num = h.sum(axis=(-3, -2, -1))
         gv = self.Fv[rows] @ T
         denv = self._through(gv, mv, -2).sum(axis=(-2, -1))
@@ -254,7 +281,7 @@ class StickyMatcher(CalibratedMatcher):
             self._refresh_model()
             return
         i, w, lag = np.array(idx), np.array(ws), np.array(lags)
-        f = prev1[i, w, lag]  # (n, ev, ew, x)
+        f = prev1[w, lag, i]  # (n, ev, ew, x)
         # xi[n, ev, ew, x, ev', ew', x'] = f T(x, x') Mv[ev, ev'](x') Mw[ew, ew'](x')
         xi = np.einsum("nabx,xy,nacy,nbdy->nabxcdy", f, self.T, mv[i], mw[w, lag], optimize=True)
         z = xi.sum(axis=(1, 2, 3, 4, 5, 6), keepdims=True)

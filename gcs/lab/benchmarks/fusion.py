@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
           f"goal <= 5 ms: {'PASS' if ok else 'FAIL'}")
     if not ok:
         failures.append("update cost")
-    for other in ("calibrated", "pairwise", "bystander"):
+    for other in ("calibrated", "sticky", "pairwise", "bystander"):
         tc = min(_steady_state(100, 100, 60, method=other) for _ in range(3))
         print(f"  {other}, 100 tracks x 100 watches: {tc * 1e3:.2f} ms CPU, best of 3 (not a goal here: "
               "the goal is the default method's)")
