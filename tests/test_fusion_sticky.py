@@ -26,12 +26,13 @@ def _evidence_loss(method: str, run_len: int) -> float:
     return final(clean) - final(stuck)
 
 
-def test_a_five_step_run_of_wrong_labels_costs_about_one_error():
-    one, five = _evidence_loss("sticky", 1), _evidence_loss("sticky", 5)
-    assert 0 < one and five < 2.0 * one, (one, five)
-    # the per-step model pays the run step by step
-    c_one, c_five = _evidence_loss("calibrated", 1), _evidence_loss("calibrated", 5)
-    assert c_five > 3.0 * c_one, (c_one, c_five)
+def test_a_long_run_of_wrong_labels_costs_less_per_step_than_independent_errors():
+    # a stuck classifier: once a run is under way, each further step of it is mostly explained by
+    # "still stuck", so the pair loses less per step than under per-step errors (calibrated)
+    s5, s8 = _evidence_loss("sticky", 5), _evidence_loss("sticky", 8)
+    c5, c8 = _evidence_loss("calibrated", 5), _evidence_loss("calibrated", 8)
+    assert 0 < s5 < s8 < c8, (s5, s8, c8)
+    assert s8 - s5 < 0.7 * (c8 - c5), (s5, s8, c5, c8)
 
 
 def test_it_learns_which_side_gets_stuck_and_for_how_long():

@@ -52,7 +52,7 @@ class StickyMatcher(CalibratedMatcher):
     def __init__(self, *, stuck_prior: float = 0.05, unstick_prior: float = 0.3, stuck_pseudo: float = 20.0,
                  correct_prior: float = 0.9, robust: float = 0.1, learn_stuck: bool = True,
                  out_of_view_floor: float = 0.05, sinkhorn_iters: int = 5, stuck_phases: int = 2,
-                 **kw) -> None:
+                 learn_posterior: float = 0.9, **kw) -> None:
         if not 0 < stuck_prior < 1 or not 0 < unstick_prior < 1:
             raise ValueError("stuck_prior and unstick_prior must be in (0, 1)")
         if stuck_pseudo <= 0:
@@ -66,6 +66,11 @@ class StickyMatcher(CalibratedMatcher):
         self._err_n = [np.array([[1.0 - stuck_prior, stuck_prior], [1.0 - adv, adv]]) * stuck_pseudo
                        for _ in range(2)]
         self.learn_stuck = bool(learn_stuck)
+        if not 0 < learn_posterior < 1:
+            raise ValueError("learn_posterior must be in (0, 1)")
+        self.learn_posterior = float(learn_posterior)
+        self._sure: dict[str, float] = {}  # each track's posterior of the tag it holds
+        self._last_post = None
         if not 0 < out_of_view_floor < 0.95 or sinkhorn_iters < 0:
             raise ValueError("out_of_view_floor must be in (0, 0.95) and sinkhorn_iters >= 0")
         self.out_of_view_floor, self.sinkhorn_iters = float(out_of_view_floor), int(sinkhorn_iters)
@@ -262,13 +267,15 @@ class StickyMatcher(CalibratedMatcher):
         return self._robust(num / np.maximum(denv[:, None] * denw, 1e-300))
 
     def _learn_sticky(self, step, rows, pv, pw, pw_prev, prev1, mv, mw, pi) -> None:
-        """Expected counts (an online EM step on filtered posteriors) from the pairs tagged with
-        confidence: posture transitions, each side's error-state transitions, each side's confusion
-        while ok."""
+        """Expected counts (an online EM step on filtered posteriors) from the pairs whose tag has a
+        posterior of at least `learn_posterior`: posture transitions, each side's error-state
+        transitions, each side's confusion while ok. A wrong pair learnt from teaches that errors run
+        long, which makes wrong pairs cheaper still: only the sure ones teach."""
         idx, ws, lags = [], [], []
         for i, o in enumerate(step):
             tag = self.assigned.get(o.track_id)
-            if tag is None or tag.watch_id is None or tag.state != "tagged" or np.isnan(pv[i, 0]):
+            if (tag is None or tag.watch_id is None or np.isnan(pv[i, 0])
+                    or self._sure.get(o.track_id, 0.0) < self.learn_posterior):
                 continue
             w = self._w[tag.watch_id]
             lag = self._lag_map[rows[i], w]
@@ -328,7 +335,20 @@ class StickyMatcher(CalibratedMatcher):
             logk[:a] -= np.logaddexp.reduce(logk[:a], axis=1, keepdims=True)
             logk[:, :n] -= np.logaddexp.reduce(logk[:, :n], axis=0, keepdims=True)
         logk[:a] -= np.logaddexp.reduce(logk[:a], axis=1, keepdims=True)
-        return np.exp(logk[:a])
+        self._last_post = np.exp(logk[:a])
+        return self._last_post
+
+    def _assign(self, t_s, step, rows, extra) -> None:
+        self._last_post = None
+        super()._assign(t_s, step, rows, extra)
+        post = self._last_post
+        if post is None:
+            return
+        col_of = {self._w[w]: j for j, w in enumerate(self.present_watches(t_s))}
+        for i, o in enumerate(step):
+            tag = self.assigned.get(o.track_id)
+            j = col_of.get(self._w[tag.watch_id]) if tag is not None and tag.watch_id is not None else None
+            self._sure[o.track_id] = 0.0 if j is None else float(post[i, j])
 
 
 class EagerStickyMatcher(StickyMatcher):
