@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", default="bystander,pairwise,calibrated,aerotag,paper-posture,paper-trajectory",
+    p.add_argument("--methods", default="sticky,bystander,pairwise,calibrated,aerotag,paper-posture,paper-trajectory",
                    help="comma-separated method names (aerotag: the default before the calibrated one)")
     p.add_argument("--seeds", default="100,101,102", help="simulator seeds (default: held-out)")
     p.add_argument("--persons", default="4,7,10", help="Table VII crowd sizes")

@@ -31,7 +31,7 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="pets09", help="scenario name under missions/scenarios/")
     p.add_argument("--tracks", default=None, help="MOTChallenge tracks of vtest.avi (default: run gcs track once, cached)")
-    p.add_argument("--methods", default="bystander,aerotag,pairwise,paper-posture,paper-trajectory")
+    p.add_argument("--methods", default="sticky,bystander,aerotag,pairwise,paper-posture,paper-trajectory")
     p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds")
     p.add_argument("--video-postures", choices=("models", "speed"), default="models",
                    help="models: MoveNet + the video posture model on each track's crops, through the "
