@@ -10,21 +10,23 @@ short posture of that side's own. So here each side also carries a hidden error 
 - stuck: the classifier repeats one label whatever the truth (the label it had when it got stuck,
   drawn from the label frequencies).
 
-ok -> stuck with probability s, stuck -> ok with probability r (mean run 1 / r steps), per side. A
-label emitted on entering "stuck" has probability q(l) = pi(l); staying stuck, the same label as the
-step before. The emission depends on the error state's transition, so each side's step is a 2 x 2
-matrix M[e, e'](x') of transition times emission. The chains per pair and lag (H1) run over
-(e_video, e_watch, true posture) = 2 x 2 x 4 states, per track and per watch and lag (H0) over
-(e, true posture) = 2 x 4. A run of wrong labels is then one entry into "stuck" (paid once, under
-either hypothesis) and a few cheap steps of staying: about one piece of evidence, not five.
+ok -> stuck with probability s per step; a stuck run passes through K phases (`stuck_phases`), each
+held with probability 1 - h (mean run K / h steps): an Erlang run length, so a run of a few steps is
+cheap and a minute of disagreement is not (with one phase, geometric runs, a watchless person and an
+out-of-view wearer could disagree for a minute at a fraction of a nat a second). A label emitted on
+getting stuck has probability pi(l); staying stuck, the same label as the step before. The emission
+depends on the error state's transition, so each side's step is a matrix M[e, e'](x') of transition
+times emission. The chains per pair and lag (H1) run over (e_video, e_watch, true posture), per track
+and per watch and lag (H0) over (e, true posture). A run of wrong labels is then one entry into
+"stuck" (paid once, under either hypothesis) and a few cheap steps of staying.
 
-Learned online, from the pairs tagged with confidence (under H1 the two sides tell a stuck run from a
-real posture: only a shared change is one), as expected counts on Dirichlet priors: the posture
-transition matrix, each side's error-state chain (s and r: how often and how long a classifier is
-stuck) and each side's confusion while ok. Nothing is fixed to the simulator's settings; the priors
-are weak (docs/fusion.md). Everything else (clock lag marginalised, switch recursion, the unknown
-gate "a tag must be likelier than every other explanation together", continuity, heading) is
-calibrated's and aerotag's.
+Learned online, from the pairs whose tag is sure (under H1 the two sides tell a stuck run from a real
+posture: only a shared change is one), as expected counts on Dirichlet priors: the posture transition
+matrix, each side's error-state chain (s and h: how often and how long a classifier is stuck) and
+each side's confusion while ok. Nothing is fixed to the simulator's settings; the priors are weak
+(docs/fusion.md). The unknown gate is calibrated's ("a tag must be likelier than every other
+explanation together"), with one more explanation: a watch may be worn by nobody in view. Everything
+else (clock lag marginalised, switch recursion, continuity, heading) is calibrated's and aerotag's.
 """
 from __future__ import annotations
 
@@ -57,7 +59,6 @@ class StickyMatcher(CalibratedMatcher):
             raise ValueError("stuck_prior and unstick_prior must be in (0, 1)")
         if stuck_pseudo <= 0:
             raise ValueError("stuck_pseudo must be > 0")
-        # Beta counts per side (video, watch), rows ok / stuck, columns to ok / to stuck
         if stuck_phases < 1:
             raise ValueError("stuck_phases must be >= 1")
         self.phases = int(stuck_phases)
