@@ -33,6 +33,8 @@ METHODS: dict[str, str] = {
     "pairwise": "fusion.methods.pairwise:PairwiseMatcher",
     "paper-posture": "fusion.methods.paper_posture:PaperPostureMatcher",
     "paper-trajectory": "fusion.methods.paper_trajectory:PaperTrajectoryMatcher",
+    "sticky": "fusion.methods.sticky:StickyMatcher",
+    "sticky-eager": "fusion.methods.sticky:EagerStickyMatcher",
 }
 DEFAULT_METHOD = "aerotag"
 
