@@ -7,7 +7,7 @@ from scipy.optimize import linear_sum_assignment
 
 from fusion.identity import VideoObs, WatchObs, make_matcher
 from fusion.identity_sim import SimSetting, run_matcher, score, simulate
-from fusion.methods.aerotag import _assignment, _matmul
+from fusion.methods.aerotag import _NP, _assignment, _matmul, _WatchStore
 
 
 def _full_problem(cost, unknown):
@@ -37,6 +37,44 @@ def test_blocked_matmul_is_the_product():
     for shape in ((1, 5, 3), (10_000, 11, 11), (101, 5, 1100), (7, 3, 0)):
         a, b = rng.normal(size=shape[:2]), rng.normal(size=shape[1:])
         assert np.allclose(_matmul(a, b), a @ b)
+
+
+def test_watch_store_finds_each_watchs_nearest_sample_through_late_arrivals_forgetting_and_growth():
+    # 20 watches (the table grows its rows), up to ~80 samples each within the horizon (its width grows),
+    # a tenth of them late, the horizon passing the old ones: every lookup is each watch's nearest
+    # sample it still holds, within the tolerance, at the query time shifted by the watch's offset
+    rng = np.random.default_rng(3)
+    store = _WatchStore()
+    nw = 20
+    offsets = rng.uniform(-2.0, 2.0, nw)
+    held: list[list[tuple[float, float, np.ndarray | None]]] = [[] for _ in range(nw)]
+    for w in range(nw):
+        assert store.add_watch() == w
+        store.offset[w] = float(offsets[w])
+    t = 0.0
+    for k in range(1500):
+        t += float(rng.exponential(0.1))
+        w = int(rng.integers(nw))
+        ts = t + offsets[w] - (float(rng.uniform(0.0, 2.0)) if rng.random() < 0.1 else 0.0)
+        heading = float(k)  # identifies the sample
+        vec = None if rng.random() < 0.3 else np.eye(_NP)[k % _NP]
+        store.add(w, ts, vec, heading)
+        held[w].append((ts, heading, vec))
+        if k % 50 == 49:
+            store.horizon = t - 8.0
+            q = t - 5.0 + np.linspace(-3.0, 2.0, 11)
+            got = store.lookup(q, 0.3)
+            assert got.shape == (nw, len(q), _NP + 1)
+            for v in range(nw):
+                live = [x for x in held[v] if x[0] >= store.horizon + offsets[v]]
+                for j, qt in enumerate(q + offsets[v]):
+                    near = min(live, key=lambda x: abs(x[0] - qt), default=None)
+                    if near is None or abs(near[0] - qt) > 0.3:
+                        assert np.isnan(got[v, j]).all()
+                    else:
+                        assert got[v, j, _NP] == near[1]
+                        want = np.full(_NP, np.nan) if near[2] is None else near[2]
+                        assert np.array_equal(got[v, j, :_NP], want, equal_nan=True)
 
 
 def _first_tag_step(n_watches: int, steps: int = 12) -> int | None:

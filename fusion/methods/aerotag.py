@@ -113,30 +113,36 @@ def _assignment(cost: np.ndarray, unknown_cost: float | np.ndarray) -> tuple[np.
 class _WatchStore:
     """Every watch's recent samples (time, posture vector, heading) with one vectorised lookup.
 
-    Per watch, numpy arrays kept in time order; samples older than `horizon` (set by the matcher:
-    nothing settles that far back) are dropped, so memory and cost do not grow with the mission.
-    A lookup for all watches at the same query times concatenates them once (sorted by watch, then
-    time) and answers with a single searchsorted.
+    One row per watch, kept in time order; samples older than `horizon` (set by the matcher: nothing
+    settles that far back) are dropped, so memory and cost do not grow with the mission. A lookup for
+    all watches at the same query times first gathers the rows into one array sorted by watch, then
+    time (a few passes over the table, no loop over watches), and answers with a single searchsorted.
     """
 
     _SPAN = 1e7  # key = watch index * _SPAN + time: keeps watches apart in one sorted array
+    _ROOM = 32  # a watch's first room; full, it forgets what the horizon has passed, then grows
 
     def __init__(self) -> None:
-        self.t: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
         self.n: list[int] = []
+        self.room: list[int] = []  # per watch: samples it may hold before it forgets and grows
         self.horizon = -math.inf
         self.offset: list[float] = []  # coarse clock offset per watch (watch minus station), seconds
+        self._t = np.zeros((0, self._ROOM))  # (watches, width): times, each row sorted up to its n
+        self._v = np.zeros((0, self._ROOM, _NP + 1))
         self._keys = np.zeros(0)
         self._vals = np.zeros((0, _NP + 1))
         self._dirty = False
 
     def add_watch(self) -> int:
-        self.t.append(np.empty(32))
-        self.v.append(np.empty((32, _NP + 1)))
+        w = len(self.n)
+        if w == len(self._t):
+            more = max(16, w)
+            self._t = np.concatenate([self._t, np.zeros((more, self._t.shape[1]))])
+            self._v = np.concatenate([self._v, np.zeros((more, *self._v.shape[1:]))])
         self.n.append(0)
+        self.room.append(self._ROOM)
         self.offset.append(0.0)
-        return len(self.t) - 1
+        return w
 
     def add(self, w: int, t_s: float, vec: np.ndarray | None, heading_deg: float | None) -> None:
         row = np.full(_NP + 1, np.nan)
@@ -145,14 +151,17 @@ class _WatchStore:
         if heading_deg is not None and math.isfinite(heading_deg):
             row[_NP] = heading_deg
         n = self.n[w]
-        if n == len(self.t[w]):
-            keep = self.t[w][:n] >= self.horizon + self.offset[w]  # room by forgetting, then growing
+        if n == self.room[w]:
+            keep = self._t[w, :n] >= self.horizon + self.offset[w]  # room by forgetting, then growing
             k = int(keep.sum())
-            grow = max(32, 2 * k)
-            t_new, v_new = np.empty(grow), np.empty((grow, _NP + 1))
-            t_new[:k], v_new[:k] = self.t[w][:n][keep], self.v[w][:n][keep]
-            self.t[w], self.v[w], n = t_new, v_new, k
-        ts, vs = self.t[w], self.v[w]
+            self._t[w, :k], self._v[w, :k] = self._t[w, :n][keep], self._v[w, :n][keep]
+            n = k
+            self.room[w] = max(self._ROOM, 2 * k)
+            if self.room[w] > self._t.shape[1]:
+                wider = max(self.room[w], 2 * self._t.shape[1]) - self._t.shape[1]
+                self._t = np.concatenate([self._t, np.zeros((len(self._t), wider))], axis=1)
+                self._v = np.concatenate([self._v, np.zeros((len(self._v), wider, _NP + 1))], axis=1)
+        ts, vs = self._t[w], self._v[w]
         i = n
         if n and t_s < ts[n - 1]:  # late arrival: keep time order
             i = int(np.searchsorted(ts[:n], t_s, side="right"))
@@ -163,19 +172,19 @@ class _WatchStore:
         self._dirty = True
 
     def _build(self) -> None:
-        keys, vals = [], []
-        for w, (ts, vs, n) in enumerate(zip(self.t, self.v, self.n)):
-            lo = int(np.searchsorted(ts[:n], self.horizon + self.offset[w]))
-            if n > lo:
-                keys.append(w * self._SPAN + ts[lo:n])
-                vals.append(vs[lo:n])
-        self._keys = np.concatenate(keys) if keys else np.zeros(0)
-        self._vals = np.concatenate(vals) if vals else np.zeros((0, _NP + 1))
+        nw = len(self.n)
+        n = np.asarray(self.n, np.intp)
+        width = int(n.max()) if nw else 0
+        ts = self._t[:nw, :width]
+        live = np.arange(width) < n[:, None]
+        live &= ts >= (self.horizon + np.asarray(self.offset, float))[:, None]
+        self._keys = (np.arange(nw)[:, None] * self._SPAN + ts)[live]
+        self._vals = self._v[:nw, :width][live]
         self._dirty = False
 
     def lookup(self, query_t: np.ndarray, tol_s: float) -> np.ndarray:
         """(W, L, P + 1): each watch's sample nearest each query time within tol, NaN where none."""
-        nw = len(self.t)
+        nw = len(self.n)
         out = np.full((nw, len(query_t), _NP + 1), np.nan)
         if self._dirty:
             self._build()
