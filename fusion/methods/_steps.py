@@ -91,6 +91,9 @@ class StepMatcher:
         return [w for w, s in self.watches.items() if s.last_t() >= t_s - self.watch_timeout_s - 3.0]
 
     def _current_tag(self, track_id: str, t_s: float) -> Tag:
+        tag = self.assigned.get(track_id)
+        if tag is not None and tag.t_s == t_s and tag.track_id == track_id:  # settled or refreshed at this step
+            return tag
         tid: str | None = track_id
         hops = 0
         while tid is not None and hops < 50:

@@ -194,8 +194,8 @@ class _WatchStore:
         off = np.asarray(self.offset)[:, None]
         q = (np.arange(nw)[:, None] * self._SPAN + query_t[None, :] + off).ravel()
         i = np.searchsorted(self._keys, q)
-        lo = np.clip(i - 1, 0, n - 1)
-        hi = np.clip(i, 0, n - 1)
+        lo = np.maximum(i - 1, 0)  # searchsorted gives 0..n
+        hi = np.minimum(i, n - 1)
         pick = np.where(np.abs(self._keys[hi] - q) < np.abs(self._keys[lo] - q), hi, lo)
         ok = np.abs(self._keys[pick] - q) <= tol_s  # a neighbour of another watch is _SPAN away
         flat = out.reshape(-1, _NP + 1)
@@ -479,11 +479,14 @@ class AeroTagMatcher(StepMatcher):
             vm *= self._vm_kappa
             vm -= self._vm_kappa + math.log(float(self._i0e(self._vm_kappa)))
             np.exp(vm, out=vm)
-        lr_h = (1.0 - self.heading_mismatch) * vm + self.heading_mismatch
+        lr_h = vm
+        lr_h *= 1.0 - self.heading_mismatch
+        lr_h += self.heading_mismatch
         # a heading persists for seconds: temper, so one chance alignment is not counted each step
         out = np.log(lr_h, out=lr_h)
         out *= self.heading_weight
-        return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0, copy=False)
+        out[~np.isfinite(out)] = 0.0
+        return out
 
     def _moving(self, t_s: float, obs: list[VideoObs]) -> tuple[np.ndarray, np.ndarray]:
         """Indices of the observations whose track walks at t, and its direction of travel there."""
@@ -519,7 +522,8 @@ class AeroTagMatcher(StepMatcher):
         lag_map = self._lag_map[self._as_index(rows)]  # (a, W)
         pi = self._prior_sum / self._prior_sum.sum()
         cols = np.arange(nw)[None, :]
-        prev: dict[str, float] = dict(self._last_settle)  # each track's previous step, for the weights
+        # each track's previous step, for the weights: its last settled one, or a pending one since
+        last, since = self._last_settle, {}
         for t_p, obs_p in self._pending:
             mine = [(pos[o.track_id], o) for o in obs_p if o.track_id in pos]
             if mine:
@@ -533,14 +537,15 @@ class AeroTagMatcher(StepMatcher):
                     hw = pw[..., _NP][cols, lag[moving]]
                     log_h = self._heading_log_lr(hv, hw, rows[idx[moving]], learn=False)
                 # the weight the step will get when settled: its time since the track's previous step
-                dt = np.array([t_p - prev.get(o.track_id, t_p - self.evidence_step_s) for o in sub])
+                dt = np.array([t_p - (since[o.track_id] if o.track_id in since else
+                                      last.get(o.track_id, t_p - self.evidence_step_s)) for o in sub])
                 w = np.clip(dt / self.evidence_step_s, 0.05, 1.0)
                 log_lr = np.log(lr)
                 if len(moving):
                     log_lr[moving] += log_h
                 extra[idx] += log_lr * w[:, None]
             for o in obs_p:
-                prev[o.track_id] = t_p
+                since[o.track_id] = t_p
         return extra
 
     def _update_evidence(self, t_s, step, rows, pv) -> None:
@@ -565,7 +570,8 @@ class AeroTagMatcher(StepMatcher):
             np.divide(post, z[:, None], out=a.reshape(-1, nl))
         else:
             post /= z[:, None]
-            self.A[sel] = post.reshape(a.shape)
+            a = post.reshape(a.shape)
+            self.A[sel] = a
         logz = np.log(z).reshape(a.shape[:2])
         # motion: the direction a walking track moves on the ground against the watch's compass.
         # Headings change over seconds, so one lag per pair does (its most probable one before this
@@ -575,7 +581,7 @@ class AeroTagMatcher(StepMatcher):
             hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
             logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
         logz += self._extra_log_lr(t_s, step, sel, w)
-        self._lag_map[sel] = self.A[sel].argmax(axis=-1)
+        self._lag_map[sel] = a.argmax(axis=-1)  # a: the step's rows of A, as they now are
         self._accumulate(step, sel, w, logz)
 
     def _extra_log_lr(self, t_s: float, step: list[VideoObs], sel, w: np.ndarray) -> np.ndarray | float:
@@ -617,7 +623,7 @@ class AeroTagMatcher(StepMatcher):
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         d = np.hypot(en[:, None, 0] - en[None, :, 0], en[:, None, 1] - en[None, :, 1])
         np.fill_diagonal(d, np.inf)
-        return np.nonzero(np.nan_to_num(d, nan=np.inf) < self.near_m)
+        return np.nonzero(d < self.near_m)  # a NaN distance (no position) is never near
 
     def _unknown_nats(self, n_watches: int) -> float:
         """What *unknown* is worth against a watch, in nats over the track's "nobody" evidence.
@@ -646,11 +652,14 @@ class AeroTagMatcher(StepMatcher):
         cols = np.array(present)
         ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
         bonus = np.zeros_like(ev)
-        col_of = {int(c): j for j, c in enumerate(cols)}
+        col_of = {c: j for j, c in enumerate(present)}
+        w_of = self._w
         for i, o in enumerate(step):
             held = self.assigned.get(o.track_id)
-            if held is not None and held.watch_id is not None and self._w[held.watch_id] in col_of:
-                bonus[i, col_of[self._w[held.watch_id]]] = self.hyst_nats
+            if held is not None and held.watch_id is not None:
+                j = col_of.get(w_of[held.watch_id])
+                if j is not None:
+                    bonus[i, j] = self.hyst_nats
         ev, tag_nats = self._options(rows, cols, ev)
         r_idx, c_idx = _assignment(-(ev + bonus), -tag_nats)
         # confidence: share of the chosen option among the track's options (unknown included)
@@ -658,15 +667,16 @@ class AeroTagMatcher(StepMatcher):
         logits -= logits.max(axis=1, keepdims=True)
         share = np.exp(logits)
         share /= share.sum(axis=1, keepdims=True)
-        for i, c in zip(r_idx, c_idx):
-            o = step[i]
-            if c < len(cols):
-                conf = float(share[i, c])
-                wid = self._ids[int(cols[c])]
-                state = "tagged" if conf >= self.tagged_conf else "tentative"
-                self.assigned[o.track_id] = Tag(t_s, o.track_id, wid, conf, state)
+        nc = len(cols)
+        conf = share[r_idx, np.minimum(c_idx, nc)].tolist()  # column nc: unknown's
+        ids, tagged = self._ids, self.tagged_conf
+        for i, c, cf in zip(r_idx.tolist(), c_idx.tolist(), conf):
+            tid = step[i].track_id
+            if c < nc:
+                wid = ids[present[c]]
+                self.assigned[tid] = Tag(t_s, tid, wid, cf, "tagged" if cf >= tagged else "tentative")
             else:
-                self.assigned[o.track_id] = Tag(t_s, o.track_id, None, float(share[i, -1]), "unknown")
+                self.assigned[tid] = Tag(t_s, tid, None, cf, "unknown")
 
     # ------------------------------------------------------------ inspection
     def lag_estimate(self, track_id: str, watch_id: str) -> float:
