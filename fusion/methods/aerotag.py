@@ -130,7 +130,7 @@ class _WatchStore:
         self._t = np.zeros((0, self._ROOM))  # (watches, width): times, each row sorted up to its n
         self._v = np.zeros((0, self._ROOM, _NP + 1))
         self._keys = np.zeros(0)
-        self._vals = np.zeros((0, _NP + 1))
+        self._vals = np.full((1, _NP + 1), np.nan)  # the samples in key order, then a row for "none"
         self._dirty = False
 
     def add_watch(self) -> int:
@@ -179,28 +179,27 @@ class _WatchStore:
         live = np.arange(width) < n[:, None]
         live &= ts >= (self.horizon + np.asarray(self.offset, float))[:, None]
         self._keys = (np.arange(nw)[:, None] * self._SPAN + ts)[live]
-        self._vals = self._v[:nw, :width][live]
+        self._vals = np.concatenate([self._v[:nw, :width][live], np.full((1, _NP + 1), np.nan)])  # last: none
         self._dirty = False
 
     def lookup(self, query_t: np.ndarray, tol_s: float) -> np.ndarray:
         """(W, L, P + 1): each watch's sample nearest each query time within tol, NaN where none."""
         nw = len(self.n)
-        out = np.full((nw, len(query_t), _NP + 1), np.nan)
         if self._dirty:
             self._build()
         n = len(self._keys)
         if n == 0 or nw == 0:
-            return out
+            return np.full((nw, len(query_t), _NP + 1), np.nan)
         off = np.asarray(self.offset)[:, None]
         q = (np.arange(nw)[:, None] * self._SPAN + query_t[None, :] + off).ravel()
         i = np.searchsorted(self._keys, q)
         lo = np.maximum(i - 1, 0)  # searchsorted gives 0..n
         hi = np.minimum(i, n - 1)
-        pick = np.where(np.abs(self._keys[hi] - q) < np.abs(self._keys[lo] - q), hi, lo)
-        ok = np.abs(self._keys[pick] - q) <= tol_s  # a neighbour of another watch is _SPAN away
-        flat = out.reshape(-1, _NP + 1)
-        flat[ok] = self._vals[pick[ok]]
-        return out
+        d_lo, d_hi = np.abs(self._keys[lo] - q), np.abs(self._keys[hi] - q)
+        later = d_hi < d_lo
+        # a neighbour of another watch is _SPAN away; none within tol: the "none" row
+        pick = np.where(np.where(later, d_hi, d_lo) <= tol_s, np.where(later, hi, lo), n)
+        return self._vals[pick].reshape(nw, len(query_t), _NP + 1)
 
 
 class AeroTagMatcher(StepMatcher):
@@ -542,8 +541,9 @@ class AeroTagMatcher(StepMatcher):
                 w = np.clip(dt / self.evidence_step_s, 0.05, 1.0)
                 log_lr = np.log(lr)
                 if len(moving):
-                    log_lr[moving] += log_h
-                extra[idx] += log_lr * w[:, None]
+                    log_lr[self._as_index(moving)] += log_h
+                log_lr *= w[:, None]
+                extra[self._as_index(idx)] += log_lr
             for o in obs_p:
                 since[o.track_id] = t_p
         return extra
@@ -579,7 +579,7 @@ class AeroTagMatcher(StepMatcher):
         moving, hv = self._moving(t_s, step)
         if len(moving):
             hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
-            logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
+            logz[self._as_index(moving)] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
         logz += self._extra_log_lr(t_s, step, sel, w)
         self._lag_map[sel] = a.argmax(axis=-1)  # a: the step's rows of A, as they now are
         self._accumulate(step, sel, w, logz)
@@ -650,7 +650,11 @@ class AeroTagMatcher(StepMatcher):
                 self.assigned[o.track_id] = Tag(t_s, o.track_id, None, 0.0, "unknown")
             return
         cols = np.array(present)
-        ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
+        if len(present) == self.C.shape[1]:  # every watch (views where the rows allow)
+            sel = self._as_index(rows)
+            ev = self.C[sel] + extra - self.N[sel][:, None]
+        else:
+            ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
         bonus = np.zeros_like(ev)
         col_of = {c: j for j, c in enumerate(present)}
         w_of = self._w
