@@ -449,7 +449,8 @@ class AeroTagMatcher(StepMatcher):
                         pi: np.ndarray) -> np.ndarray:
         """(m, W) posture likelihood ratios of a step not yet settled, each pair at its lag cell."""
         full = self._posture_lr(self._posture_matrix(obs) / pi, pw)
-        return np.take_along_axis(full, lag[..., None], axis=-1)[..., 0]
+        m, nw, nl = full.shape
+        return full.reshape(-1)[(np.arange(m * nw) * nl).reshape(m, nw) + lag]
 
     def _heading_log_lr(self, hv: np.ndarray, hw: np.ndarray, rows_m: np.ndarray, *, learn: bool) -> np.ndarray:
         """(m, W) tempered motion log-likelihood ratios: a walking track's direction hv (m,) against
