@@ -168,8 +168,11 @@ class PairwiseMatcher(AeroTagMatcher):
             # over that track's person, at a price; far from everyone, nothing caps a pair's deficit
             i, j = self._near_pairs(step)
             if len(i):
+                # each track's best neighbour story (i comes sorted, so one reduction per track)
+                rows, first = np.unique(i, return_index=True)
+                took = np.maximum.reduceat(prev[j] - self.swap_nats, first, axis=0)
                 prev = prev.copy()
-                np.maximum.at(prev, i, prev[j] - self.swap_nats)
+                prev[rows] = np.maximum(prev[rows], took)
         if self.far_switch_nats is not None:
             # a swap unseen (no positions) or far: dear enough that a long shared posture cannot pay it
             best = prev.max(axis=1, initial=0.0)
