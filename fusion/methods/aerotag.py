@@ -645,7 +645,6 @@ class AeroTagMatcher(StepMatcher):
 
     def _assign(self, t_s, step, rows, extra) -> None:
         present = [self._w[w] for w in self.present_watches(t_s)]
-        n = len(step)
         if not present:
             for o in step:
                 self.assigned[o.track_id] = Tag(t_s, o.track_id, None, 0.0, "unknown")
