@@ -113,30 +113,36 @@ def _assignment(cost: np.ndarray, unknown_cost: float | np.ndarray) -> tuple[np.
 class _WatchStore:
     """Every watch's recent samples (time, posture vector, heading) with one vectorised lookup.
 
-    Per watch, numpy arrays kept in time order; samples older than `horizon` (set by the matcher:
-    nothing settles that far back) are dropped, so memory and cost do not grow with the mission.
-    A lookup for all watches at the same query times concatenates them once (sorted by watch, then
-    time) and answers with a single searchsorted.
+    One row per watch, kept in time order; samples older than `horizon` (set by the matcher: nothing
+    settles that far back) are dropped, so memory and cost do not grow with the mission. A lookup for
+    all watches at the same query times first gathers the rows into one array sorted by watch, then
+    time (a few passes over the table, no loop over watches), and answers with a single searchsorted.
     """
 
     _SPAN = 1e7  # key = watch index * _SPAN + time: keeps watches apart in one sorted array
+    _ROOM = 32  # a watch's first room; full, it forgets what the horizon has passed, then grows
 
     def __init__(self) -> None:
-        self.t: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
         self.n: list[int] = []
+        self.room: list[int] = []  # per watch: samples it may hold before it forgets and grows
         self.horizon = -math.inf
         self.offset: list[float] = []  # coarse clock offset per watch (watch minus station), seconds
+        self._t = np.zeros((0, self._ROOM))  # (watches, width): times, each row sorted up to its n
+        self._v = np.zeros((0, self._ROOM, _NP + 1))
         self._keys = np.zeros(0)
-        self._vals = np.zeros((0, _NP + 1))
+        self._vals = np.full((1, _NP + 1), np.nan)  # the samples in key order, then a row for "none"
         self._dirty = False
 
     def add_watch(self) -> int:
-        self.t.append(np.empty(32))
-        self.v.append(np.empty((32, _NP + 1)))
+        w = len(self.n)
+        if w == len(self._t):
+            more = max(16, w)
+            self._t = np.concatenate([self._t, np.zeros((more, self._t.shape[1]))])
+            self._v = np.concatenate([self._v, np.zeros((more, *self._v.shape[1:]))])
         self.n.append(0)
+        self.room.append(self._ROOM)
         self.offset.append(0.0)
-        return len(self.t) - 1
+        return w
 
     def add(self, w: int, t_s: float, vec: np.ndarray | None, heading_deg: float | None) -> None:
         row = np.full(_NP + 1, np.nan)
@@ -145,14 +151,17 @@ class _WatchStore:
         if heading_deg is not None and math.isfinite(heading_deg):
             row[_NP] = heading_deg
         n = self.n[w]
-        if n == len(self.t[w]):
-            keep = self.t[w][:n] >= self.horizon + self.offset[w]  # room by forgetting, then growing
+        if n == self.room[w]:
+            keep = self._t[w, :n] >= self.horizon + self.offset[w]  # room by forgetting, then growing
             k = int(keep.sum())
-            grow = max(32, 2 * k)
-            t_new, v_new = np.empty(grow), np.empty((grow, _NP + 1))
-            t_new[:k], v_new[:k] = self.t[w][:n][keep], self.v[w][:n][keep]
-            self.t[w], self.v[w], n = t_new, v_new, k
-        ts, vs = self.t[w], self.v[w]
+            self._t[w, :k], self._v[w, :k] = self._t[w, :n][keep], self._v[w, :n][keep]
+            n = k
+            self.room[w] = max(self._ROOM, 2 * k)
+            if self.room[w] > self._t.shape[1]:
+                wider = max(self.room[w], 2 * self._t.shape[1]) - self._t.shape[1]
+                self._t = np.concatenate([self._t, np.zeros((len(self._t), wider))], axis=1)
+                self._v = np.concatenate([self._v, np.zeros((len(self._v), wider, _NP + 1))], axis=1)
+        ts, vs = self._t[w], self._v[w]
         i = n
         if n and t_s < ts[n - 1]:  # late arrival: keep time order
             i = int(np.searchsorted(ts[:n], t_s, side="right"))
@@ -163,35 +172,34 @@ class _WatchStore:
         self._dirty = True
 
     def _build(self) -> None:
-        keys, vals = [], []
-        for w, (ts, vs, n) in enumerate(zip(self.t, self.v, self.n)):
-            lo = int(np.searchsorted(ts[:n], self.horizon + self.offset[w]))
-            if n > lo:
-                keys.append(w * self._SPAN + ts[lo:n])
-                vals.append(vs[lo:n])
-        self._keys = np.concatenate(keys) if keys else np.zeros(0)
-        self._vals = np.concatenate(vals) if vals else np.zeros((0, _NP + 1))
+        nw = len(self.n)
+        n = np.asarray(self.n, np.intp)
+        width = int(n.max()) if nw else 0
+        ts = self._t[:nw, :width]
+        live = np.arange(width) < n[:, None]
+        live &= ts >= (self.horizon + np.asarray(self.offset, float))[:, None]
+        self._keys = (np.arange(nw)[:, None] * self._SPAN + ts)[live]
+        self._vals = np.concatenate([self._v[:nw, :width][live], np.full((1, _NP + 1), np.nan)])  # last: none
         self._dirty = False
 
     def lookup(self, query_t: np.ndarray, tol_s: float) -> np.ndarray:
         """(W, L, P + 1): each watch's sample nearest each query time within tol, NaN where none."""
-        nw = len(self.t)
-        out = np.full((nw, len(query_t), _NP + 1), np.nan)
+        nw = len(self.n)
         if self._dirty:
             self._build()
         n = len(self._keys)
         if n == 0 or nw == 0:
-            return out
+            return np.full((nw, len(query_t), _NP + 1), np.nan)
         off = np.asarray(self.offset)[:, None]
         q = (np.arange(nw)[:, None] * self._SPAN + query_t[None, :] + off).ravel()
         i = np.searchsorted(self._keys, q)
-        lo = np.clip(i - 1, 0, n - 1)
-        hi = np.clip(i, 0, n - 1)
-        pick = np.where(np.abs(self._keys[hi] - q) < np.abs(self._keys[lo] - q), hi, lo)
-        ok = np.abs(self._keys[pick] - q) <= tol_s  # a neighbour of another watch is _SPAN away
-        flat = out.reshape(-1, _NP + 1)
-        flat[ok] = self._vals[pick[ok]]
-        return out
+        lo = np.maximum(i - 1, 0)  # searchsorted gives 0..n
+        hi = np.minimum(i, n - 1)
+        d_lo, d_hi = np.abs(self._keys[lo] - q), np.abs(self._keys[hi] - q)
+        later = d_hi < d_lo
+        # a neighbour of another watch is _SPAN away; none within tol: the "none" row
+        pick = np.where(np.where(later, d_hi, d_lo) <= tol_s, np.where(later, hi, lo), n)
+        return self._vals[pick].reshape(nw, len(query_t), _NP + 1)
 
 
 class AeroTagMatcher(StepMatcher):
@@ -441,7 +449,8 @@ class AeroTagMatcher(StepMatcher):
                         pi: np.ndarray) -> np.ndarray:
         """(m, W) posture likelihood ratios of a step not yet settled, each pair at its lag cell."""
         full = self._posture_lr(self._posture_matrix(obs) / pi, pw)
-        return np.take_along_axis(full, lag[..., None], axis=-1)[..., 0]
+        m, nw, nl = full.shape
+        return full.reshape(-1)[(np.arange(m * nw) * nl).reshape(m, nw) + lag]
 
     def _heading_log_lr(self, hv: np.ndarray, hw: np.ndarray, rows_m: np.ndarray, *, learn: bool) -> np.ndarray:
         """(m, W) tempered motion log-likelihood ratios: a walking track's direction hv (m,) against
@@ -470,11 +479,14 @@ class AeroTagMatcher(StepMatcher):
             vm *= self._vm_kappa
             vm -= self._vm_kappa + math.log(float(self._i0e(self._vm_kappa)))
             np.exp(vm, out=vm)
-        lr_h = (1.0 - self.heading_mismatch) * vm + self.heading_mismatch
+        lr_h = vm
+        lr_h *= 1.0 - self.heading_mismatch
+        lr_h += self.heading_mismatch
         # a heading persists for seconds: temper, so one chance alignment is not counted each step
         out = np.log(lr_h, out=lr_h)
         out *= self.heading_weight
-        return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0, copy=False)
+        out[~np.isfinite(out)] = 0.0
+        return out
 
     def _moving(self, t_s: float, obs: list[VideoObs]) -> tuple[np.ndarray, np.ndarray]:
         """Indices of the observations whose track walks at t, and its direction of travel there."""
@@ -510,7 +522,8 @@ class AeroTagMatcher(StepMatcher):
         lag_map = self._lag_map[self._as_index(rows)]  # (a, W)
         pi = self._prior_sum / self._prior_sum.sum()
         cols = np.arange(nw)[None, :]
-        prev: dict[str, float] = dict(self._last_settle)  # each track's previous step, for the weights
+        # each track's previous step, for the weights: its last settled one, or a pending one since
+        last, since = self._last_settle, {}
         for t_p, obs_p in self._pending:
             mine = [(pos[o.track_id], o) for o in obs_p if o.track_id in pos]
             if mine:
@@ -524,14 +537,16 @@ class AeroTagMatcher(StepMatcher):
                     hw = pw[..., _NP][cols, lag[moving]]
                     log_h = self._heading_log_lr(hv, hw, rows[idx[moving]], learn=False)
                 # the weight the step will get when settled: its time since the track's previous step
-                dt = np.array([t_p - prev.get(o.track_id, t_p - self.evidence_step_s) for o in sub])
+                dt = np.array([t_p - (since[o.track_id] if o.track_id in since else
+                                      last.get(o.track_id, t_p - self.evidence_step_s)) for o in sub])
                 w = np.clip(dt / self.evidence_step_s, 0.05, 1.0)
                 log_lr = np.log(lr)
                 if len(moving):
-                    log_lr[moving] += log_h
-                extra[idx] += log_lr * w[:, None]
+                    log_lr[self._as_index(moving)] += log_h
+                log_lr *= w[:, None]
+                extra[self._as_index(idx)] += log_lr
             for o in obs_p:
-                prev[o.track_id] = t_p
+                since[o.track_id] = t_p
         return extra
 
     def _update_evidence(self, t_s, step, rows, pv) -> None:
@@ -556,7 +571,8 @@ class AeroTagMatcher(StepMatcher):
             np.divide(post, z[:, None], out=a.reshape(-1, nl))
         else:
             post /= z[:, None]
-            self.A[sel] = post.reshape(a.shape)
+            a = post.reshape(a.shape)
+            self.A[sel] = a
         logz = np.log(z).reshape(a.shape[:2])
         # motion: the direction a walking track moves on the ground against the watch's compass.
         # Headings change over seconds, so one lag per pair does (its most probable one before this
@@ -564,9 +580,9 @@ class AeroTagMatcher(StepMatcher):
         moving, hv = self._moving(t_s, step)
         if len(moving):
             hw = pw[..., _NP][np.arange(pw.shape[0])[None, :], self._lag_map[rows[moving]]]
-            logz[moving] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
+            logz[self._as_index(moving)] += w[moving, None] * self._heading_log_lr(hv, hw, rows[moving], learn=True)
         logz += self._extra_log_lr(t_s, step, sel, w)
-        self._lag_map[sel] = self.A[sel].argmax(axis=-1)
+        self._lag_map[sel] = a.argmax(axis=-1)  # a: the step's rows of A, as they now are
         self._accumulate(step, sel, w, logz)
 
     def _extra_log_lr(self, t_s: float, step: list[VideoObs], sel, w: np.ndarray) -> np.ndarray | float:
@@ -608,7 +624,7 @@ class AeroTagMatcher(StepMatcher):
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         d = np.hypot(en[:, None, 0] - en[None, :, 0], en[:, None, 1] - en[None, :, 1])
         np.fill_diagonal(d, np.inf)
-        return np.nonzero(np.nan_to_num(d, nan=np.inf) < self.near_m)
+        return np.nonzero(d < self.near_m)  # a NaN distance (no position) is never near
 
     def _unknown_nats(self, n_watches: int) -> float:
         """What *unknown* is worth against a watch, in nats over the track's "nobody" evidence.
@@ -629,19 +645,25 @@ class AeroTagMatcher(StepMatcher):
 
     def _assign(self, t_s, step, rows, extra) -> None:
         present = [self._w[w] for w in self.present_watches(t_s)]
-        n = len(step)
         if not present:
             for o in step:
                 self.assigned[o.track_id] = Tag(t_s, o.track_id, None, 0.0, "unknown")
             return
         cols = np.array(present)
-        ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
+        if len(present) == self.C.shape[1]:  # every watch (views where the rows allow)
+            sel = self._as_index(rows)
+            ev = self.C[sel] + extra - self.N[sel][:, None]
+        else:
+            ev = self.C[np.ix_(rows, cols)] + extra[:, cols] - self.N[rows][:, None]
         bonus = np.zeros_like(ev)
-        col_of = {int(c): j for j, c in enumerate(cols)}
+        col_of = {c: j for j, c in enumerate(present)}
+        w_of = self._w
         for i, o in enumerate(step):
             held = self.assigned.get(o.track_id)
-            if held is not None and held.watch_id is not None and self._w[held.watch_id] in col_of:
-                bonus[i, col_of[self._w[held.watch_id]]] = self.hyst_nats
+            if held is not None and held.watch_id is not None:
+                j = col_of.get(w_of[held.watch_id])
+                if j is not None:
+                    bonus[i, j] = self.hyst_nats
         ev, tag_nats = self._options(rows, cols, ev)
         r_idx, c_idx = _assignment(-(ev + bonus), -tag_nats)
         # confidence: share of the chosen option among the track's options (unknown included)
@@ -649,15 +671,16 @@ class AeroTagMatcher(StepMatcher):
         logits -= logits.max(axis=1, keepdims=True)
         share = np.exp(logits)
         share /= share.sum(axis=1, keepdims=True)
-        for i, c in zip(r_idx, c_idx):
-            o = step[i]
-            if c < len(cols):
-                conf = float(share[i, c])
-                wid = self._ids[int(cols[c])]
-                state = "tagged" if conf >= self.tagged_conf else "tentative"
-                self.assigned[o.track_id] = Tag(t_s, o.track_id, wid, conf, state)
+        nc = len(cols)
+        conf = share[r_idx, np.minimum(c_idx, nc)].tolist()  # column nc: unknown's
+        ids, tagged = self._ids, self.tagged_conf
+        for i, c, cf in zip(r_idx.tolist(), c_idx.tolist(), conf):
+            tid = step[i].track_id
+            if c < nc:
+                wid = ids[present[c]]
+                self.assigned[tid] = Tag(t_s, tid, wid, cf, "tagged" if cf >= tagged else "tentative")
             else:
-                self.assigned[o.track_id] = Tag(t_s, o.track_id, None, float(share[i, -1]), "unknown")
+                self.assigned[tid] = Tag(t_s, tid, None, cf, "unknown")
 
     # ------------------------------------------------------------ inspection
     def lag_estimate(self, track_id: str, watch_id: str) -> float:
