@@ -109,6 +109,7 @@ class WebSection(_Section):
     jpeg_quality: Quality = 75
     video_width_px: Annotated[int, Meta(ge=16)] = 800
     scene_hz: Hz = 1.0
+    video_link: bool = True  # the video drawn by a worker off the page's main thread (ui/video_link.py)
     plans_dir: str = "missions/plans"  # the pilot page's Mission tab saves and opens .plan files here
 
 

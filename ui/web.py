@@ -42,6 +42,7 @@ from ui.mission_panel import MissionEditor
 from ui.map_panel import MapPanel
 from ui.scene import SceneInput, SceneView
 from ui.tls import TlsFiles, TlsFront
+from ui.video_link import VideoLine, VideoLink
 
 log = logging.getLogger("ui.web")
 audit = logging.getLogger("ui.control")  # who holds control, what was refused: the audit trail
@@ -137,7 +138,7 @@ class WebView:
                  scene_hz: float = 1.0, control: ControlLease | None = None,
                  tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None,
                  map_layer: MapLayer | None = None, plans_dir: str | Path = "missions/plans",
-                 gamepad_port: int = 0) -> None:
+                 gamepad_port: int = 0, video_link: bool = True) -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -167,6 +168,9 @@ class WebView:
         self._front: TlsFront | None = None
         self.sticks: StickLink | None = None  # the pilot pages' gamepads (ui/gamepad.py)
         self.gamepad_port = gamepad_port
+        # the pages' video off their main thread (ui/video_link.py); without it, viser's image only
+        self.video_link_wanted = video_link
+        self.video_link: VideoLink | None = None
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
 
@@ -215,12 +219,20 @@ class WebView:
             except BaseException:
                 self.stop()
                 raise
+        if self.video_link_wanted:
+            try:
+                self.video_link = VideoLink(self.host, ssl_context=front_ctx).start()
+            except OSError as e:  # the pages still get their video, through viser's image
+                log.warning("%s view: %s; the video goes through viser's image only", self.role, e)
         if self.requested_port and self.port != self.requested_port:
             log.warning("port %d was busy: the %s view is on %d", self.requested_port, self.role, self.port)
         log.info("%s view on %s%s", self.role, self.url, " (token required)" if self.needs_token else "")
         return self
 
     def stop(self) -> None:
+        if self.video_link is not None:
+            self.video_link.stop()
+            self.video_link = None
         if self.sticks is not None:
             self.sticks.stop()
             self.sticks = None
@@ -264,6 +276,8 @@ class WebView:
         log.info("%s page disconnected (client %d)", self.role, client.client_id)
         if page is not None and page.gamepad is not None:
             page.gamepad.close()
+        if page is not None and page.video_line is not None:
+            page.video_line.close()
         if self.role == "pilot" and self.control.release(client.client_id):
             self.audit(logging.WARNING, "control: %s disconnected; control is free (not passed on to an open page: "
                           "the next pilot page to connect, or one that presses Take control, gets it)",
@@ -418,8 +432,11 @@ class Page:
                                            hint="command the drone from this page (the page in control becomes read-only)")
                 self.take.on_click(lambda _e: self._take_clicked())
             self.gamepad = GamepadLine(view, self, gui, view.sticks) if pilot and view.sticks else None
+            # the worker's canvas, above viser's image (which is the video until the worker draws)
+            self.video_line = VideoLine(gui, view.video_link) if view.video_link is not None else None
             self.video = gui.add_image(np.zeros((36, 64, 3), np.uint8), label=None, format="jpeg")
             self.video._data = view.encoder.placeholder()
+            self._viser_video = True  # the viser image is shown and kept current
             self.hud_panel = gui.add_html("")  # ui/hud.py: attitude, vertical speed, home, time, GPS, RSSI, battery
             # the pop-ups: here, under the video the pilot watches, never over the panels' tabs
             self.popups = gui.add_html("")
@@ -704,8 +721,14 @@ class Page:
         self._follow_selection(vs.rows)
         # drawn and encoded before the atomic block: while it is open viser sends this client nothing
         data = self.view.encoder.jpeg(vs, self.selected)
+        if self.video_line is not None:
+            self.video_line.push(data)
+        viser_video = self.video_line is None or not self.video_line.drawing
         with self.client.atomic():
-            if self.video._data is not data:
+            if viser_video != self._viser_video:
+                self._viser_video = viser_video
+                self.video.visible = viser_video
+            if viser_video and self.video._data is not data:
                 self.video._data = data
             if self._due("telemetry", self.TELEMETRY_PERIOD_S, force):
                 age = None if vs.frame is None else vs.now_s - vs.frame.arrival_s

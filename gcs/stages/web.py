@@ -192,11 +192,12 @@ def start_views(cfg_web: dict, emit, on_audit=None, cfg_map: dict | None = None)
     pilot = WebView(role="pilot", host=host, port=int(cfg_web.get("port", 8080)), token=secrets.pilot, emit=emit,
                     presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
                     on_audit=on_audit, map_layer=layer, plans_dir=str(cfg_web.get("plans_dir", "missions/plans")),
-                    gamepad_port=int(cfg_web.get("gamepad_port", 0)))
+                    gamepad_port=int(cfg_web.get("gamepad_port", 0)),
+                    video_link=bool(cfg_web.get("video_link", True)))
     # validate both before binding anything
     supervisor = WebView(role="supervisor", host=host, port=0, token=secrets.supervisor, emit=emit,
                          presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
-                         on_audit=on_audit, map_layer=layer)
+                         on_audit=on_audit, map_layer=layer, video_link=bool(cfg_web.get("video_link", True)))
     pilot.start()
     supervisor.requested_port = supervisor_port(cfg_web, pilot.port)
     try:

@@ -37,7 +37,7 @@ FRAME_PROBE_JS = r"""
         const seq = +m[1];
         if (seq < 0 || window.__aerotag.seqs.has(seq)) return;
         window.__aerotag.seqs.add(seq);
-        const rec = [seq, made, null];
+        const rec = [seq, made, null, "img"];
         window.__aerotag.frames.push(rec);
         // the page sets <img src> in the same task; the frame after next has it decoded and painted
         requestAnimationFrame(() => requestAnimationFrame(() => {
@@ -47,6 +47,13 @@ FRAME_PROBE_JS = r"""
     }
     return url;
   };
+  // frames the video worker painted (ui/video.js), stamped in the worker
+  window.addEventListener("aerotag-video-frame", (e) => {
+    const f = e.detail;
+    if (window.__aerotag.seqs.has(f.seq)) return;
+    window.__aerotag.seqs.add(f.seq);
+    window.__aerotag.frames.push([f.seq, f.made, f.painted, "worker"]);
+  });
 })();
 """
 
@@ -93,8 +100,9 @@ def open_page(ctx, url: str, *, ready_text: str = "Select person", timeout_ms: i
     return page
 
 
-def frames(page) -> list[tuple[int, float, float | None]]:
-    """(seq, blob made ms, painted ms or None) per distinct frame the page received."""
+def frames(page) -> list[tuple[int, float, float | None, str]]:
+    """(seq, in the page ms, painted ms or None, path) per distinct frame the page received, by the
+    path that showed it first: "worker" (ui/video.js) or "img" (viser's image)."""
     return [tuple(r) for r in page.evaluate("window.__aerotag.frames")]
 
 

@@ -164,6 +164,8 @@ def _measure(args: argparse.Namespace, station, captured: dict[int, float], vehi
         "after_open_p95_ms": round(_percentile(every, 95), 1),
         "after_open_painted": len(every),
         "goal_p95_ms": 250.0,
+        "painted_by": {path: sum(1 for r in everything if r[2] is not None and r[3] == path)
+                       for path in ("worker", "img")},
     }
     result["meets_goal"] = bool(result["latency_median_ms"] <= 200.0)
     print(f"web latency (capture -> painted in chromium), {result['frames_painted']} frames "
@@ -178,6 +180,8 @@ def _measure(args: argparse.Namespace, station, captured: dict[int, float], vehi
           f"longest gap {start['longest_gap_ms']} ms")
     print(f"  p95 over every frame captured after the page opened: {result['after_open_p95_ms']} ms "
           f"(goal <= 250 ms)")
+    print(f"  painted by the video worker {result['painted_by']['worker']}, by viser's image "
+          f"{result['painted_by']['img']} (ui/video_link.py)")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)
