@@ -110,6 +110,8 @@ class WebSection(_Section):
     video_width_px: Annotated[int, Meta(ge=16)] = 800
     scene_hz: Hz = 1.0
     video_link: bool = True  # the video drawn by a worker off the page's main thread (ui/video_link.py)
+    video_port: Annotated[int, Meta(ge=0, le=65535)] = 0  # the pilot view's video link; 0: any free port
+    supervisor_video_port: Annotated[int, Meta(ge=0, le=65535)] = 0  # the supervisor view's
     plans_dir: str = "missions/plans"  # the pilot page's Mission tab saves and opens .plan files here
 
 

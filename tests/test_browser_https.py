@@ -34,5 +34,9 @@ def test_https_page_in_chromium(tmp_path):
             page.locator("[data-aerotag=people]").get_by_text("Alice Martin").wait_for(timeout=90_000)
             B.wait_streaming(page, min_fps=3)
             assert page.evaluate("location.protocol") == "https:"
+            # the video worker reads its frames over TLS too, with the page's certificate
+            page.wait_for_function("window.__aerotag.frames.filter(f => f[3] === 'worker' && f[2]).length >= 3",
+                                   timeout=60_000, polling=200)
+            assert page.evaluate("window.__aerotagVideo.url").startswith("wss://")
     finally:
         st.stop()

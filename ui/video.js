@@ -10,7 +10,8 @@
 //
 // Each painted frame is announced as a DOM event "aerotag-video-frame" {seq, made, painted}
 // (wall-clock ms, stamped in the worker: made = the bytes arrived, painted = the worker's first
-// animation frame after the drawing was committed), for the frame probe of the browser tests and the latency benchmark.
+// animation frame after the drawing was committed), for the frame probe of the browser tests and
+// the latency benchmark.
 (() => {
   const cfg = window.__aerotagVideo;
   if (!cfg || cfg.started) return;
@@ -44,6 +45,7 @@
       };
       ws.onclose = (e) => {
         ws = null;
+        latest = null;
         drawing = false;
         postMessage({ t: "closed", code: e.code, reason: e.reason });
         if (e.code !== 1008) setTimeout(connect, 1000); // 1008: this page's key is no longer valid
@@ -52,6 +54,10 @@
 
     function paint(f) {
       const bmp = f.bmp;
+      if (!ws || ws.readyState !== WebSocket.OPEN) { // decoded after the link went down: the viser image is the video now
+        bmp.close();
+        return;
+      }
       if (canvas.width !== bmp.width || canvas.height !== bmp.height) {
         canvas.width = bmp.width;
         canvas.height = bmp.height;

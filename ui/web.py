@@ -138,7 +138,7 @@ class WebView:
                  scene_hz: float = 1.0, control: ControlLease | None = None,
                  tls: TlsFiles | None = None, on_audit: Callable[[str], None] | None = None,
                  map_layer: MapLayer | None = None, plans_dir: str | Path = "missions/plans",
-                 gamepad_port: int = 0, video_link: bool = True) -> None:
+                 gamepad_port: int = 0, video_link: bool = True, video_port: int = 0) -> None:
         if role not in ("pilot", "supervisor"):
             raise ValueError(f"unknown role {role!r} (known: pilot, supervisor)")
         self.role: Role = role
@@ -169,7 +169,7 @@ class WebView:
         self.sticks: StickLink | None = None  # the pilot pages' gamepads (ui/gamepad.py)
         self.gamepad_port = gamepad_port
         # the pages' video off their main thread (ui/video_link.py); without it, viser's image only
-        self.video_link_wanted = video_link
+        self.video_link_wanted, self.video_port = video_link, video_port
         self.video_link: VideoLink | None = None
         # control changes and refusals, as one line each, for the mission recording (web stage)
         self.on_audit = on_audit
@@ -221,7 +221,7 @@ class WebView:
                 raise
         if self.video_link_wanted:
             try:
-                self.video_link = VideoLink(self.host, ssl_context=front_ctx).start()
+                self.video_link = VideoLink(self.host, ssl_context=front_ctx, port=self.video_port).start()
             except OSError as e:  # the pages still get their video, through viser's image
                 log.warning("%s view: %s; the video goes through viser's image only", self.role, e)
         if self.requested_port and self.port != self.requested_port:

@@ -193,11 +193,12 @@ def start_views(cfg_web: dict, emit, on_audit=None, cfg_map: dict | None = None)
                     presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
                     on_audit=on_audit, map_layer=layer, plans_dir=str(cfg_web.get("plans_dir", "missions/plans")),
                     gamepad_port=int(cfg_web.get("gamepad_port", 0)),
-                    video_link=bool(cfg_web.get("video_link", True)))
+                    video_link=bool(cfg_web.get("video_link", True)), video_port=int(cfg_web.get("video_port", 0)))
     # validate both before binding anything
     supervisor = WebView(role="supervisor", host=host, port=0, token=secrets.supervisor, emit=emit,
                          presence=presence, encoder=encoder, scene_hz=scene_hz, control=control, tls=tls,
-                         on_audit=on_audit, map_layer=layer, video_link=bool(cfg_web.get("video_link", True)))
+                         on_audit=on_audit, map_layer=layer, video_link=bool(cfg_web.get("video_link", True)),
+                         video_port=int(cfg_web.get("supervisor_video_port", 0)))
     pilot.start()
     supervisor.requested_port = supervisor_port(cfg_web, pilot.port)
     try:
