@@ -26,7 +26,7 @@ NO_OFFSCREEN_JS = "delete HTMLCanvasElement.prototype.transferControlToOffscreen
 
 @pytest.fixture(scope="module")
 def running():
-    st = syn.StationThread(make_station()).start()
+    st = syn.StationThread(make_station(), duration_s=3600.0).start()  # outlasts the module's pages under load
     yield st
     st.stop()
 

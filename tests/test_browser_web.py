@@ -38,7 +38,8 @@ def make_station(*overrides, intents: list | None = None):
 @pytest.fixture(scope="module")
 def running():
     intents: list = []
-    st = syn.StationThread(make_station(intents=intents)).start()
+    # the module's pages share it: on a loaded machine they take longer than StationThread's default 10 min
+    st = syn.StationThread(make_station(intents=intents), duration_s=3600.0).start()
     st.intents = intents  # what the web view published, for the tests that click
     yield st
     st.stop()

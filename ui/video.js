@@ -54,6 +54,8 @@
 
     function paint(f) {
       const bmp = f.bmp;
+      f.width = bmp.width;
+      f.height = bmp.height;
       if (!ws || ws.readyState !== WebSocket.OPEN) { // decoded after the link went down: the viser image is the video now
         bmp.close();
         return;
@@ -62,8 +64,7 @@
         canvas.width = bmp.width;
         canvas.height = bmp.height;
       }
-      ctx.drawImage(bmp, 0, 0); // committed at the end of this task
-      if (shown && shown.bmp !== bmp) shown.bmp.close();
+      ctx.transferFromImageBitmap(bmp); // no copy; committed at the end of this task
       shown = f;
       if (!drawing) {
         drawing = true;
@@ -97,11 +98,10 @@
         connect();
       } else if (m.t === "canvas") { // a new placeholder (viser re-rendered the panel): draw there now
         canvas = m.canvas;
-        ctx = canvas.getContext("2d", { alpha: false });
-        if (shown) {
-          canvas.width = shown.bmp.width;
-          canvas.height = shown.bmp.height;
-          ctx.drawImage(shown.bmp, 0, 0);
+        ctx = canvas.getContext("bitmaprenderer");
+        if (shown) { // its picture went to the old canvas: the next frame fills this one
+          canvas.width = shown.width;
+          canvas.height = shown.height;
         }
         pump();
       } else if (m.t === "visible") {
