@@ -3,8 +3,9 @@
 //
 // Without a GPU every 3D frame holds the page's main thread (software WebGL read back in the
 // compositor's commit), and an <img> set from there waits for it. Here a Web Worker reads the
-// station's JPEGs from the video link's websocket, decodes them (createImageBitmap) and draws them
-// on an OffscreenCanvas whose placeholder sits where the video is: the compositor shows the
+// station's JPEGs from the video link's websocket, decodes them (createImageBitmap) and hands them
+// to an OffscreenCanvas (bitmaprenderer: no copy, unlike a 2D drawImage, which cost the main thread
+// more) whose placeholder sits where the video is: the compositor shows the
 // worker's frames without the main thread. Until the worker has drawn, and whenever its link is
 // down, the viser image (the station keeps it current then) is the video.
 //
@@ -25,7 +26,7 @@
 
   function workerMain() {
     let url = "", ws = null, canvas = null, ctx = null;
-    let latest = null, busy = false, shown = null, drawing = false, visible = false;
+    let latest = null, busy = false, shown = null, drawing = false, visible = false; // shown: the size last drawn
     const wall = () => performance.timeOrigin + performance.now();
 
     function seqOf(b) { // the frame number in the JPEG's COM segment (ui/overlay.encode_jpeg)
@@ -54,8 +55,6 @@
 
     function paint(f) {
       const bmp = f.bmp;
-      f.width = bmp.width;
-      f.height = bmp.height;
       if (!ws || ws.readyState !== WebSocket.OPEN) { // decoded after the link went down: the viser image is the video now
         bmp.close();
         return;
@@ -65,7 +64,7 @@
         canvas.height = bmp.height;
       }
       ctx.transferFromImageBitmap(bmp); // no copy; committed at the end of this task
-      shown = f;
+      shown = { width: bmp.width, height: bmp.height };
       if (!drawing) {
         drawing = true;
         if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ t: "drawing" }));
