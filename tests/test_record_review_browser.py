@@ -24,6 +24,8 @@ COUNT_IMAGES = """
 window.__aerotagImages = 0;
 const orig = URL.createObjectURL;
 URL.createObjectURL = function (b) { window.__aerotagImages += 1; return orig.call(URL, b); };
+// the frames the page's video worker painted (ui/video.js): they make no blob URL on the page
+window.addEventListener("aerotag-video-frame", () => { window.__aerotagImages += 1; });
 """
 
 
