@@ -150,7 +150,6 @@ def _plot(curves: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    groups = sorted({g for _, g in curves}, key=lambda g: (not g.startswith("Table"), g))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     styles = {"aerotag": "-", "paper-posture": "--", "paper-trajectory": ":"}
     for ax, kind in zip(axes, ("Table", "hard")):

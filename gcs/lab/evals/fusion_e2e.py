@@ -17,7 +17,6 @@ motion, arrival times); `noisy` gives each side the person's true posture replac
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 

@@ -48,6 +48,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
 
 
+def own_tracks_path(sc: dict) -> Path:
+    """Where the station's own tracks of the PETS video are cached: named by the tracker, its live
+    settings, the detector's and the tracker's code, so a changed tracker never reads stale tracks."""
+    import hashlib
+    import json
+
+    from drivers.datasets import cache_dir
+    from gcs.perception import LIVE_DETECTOR, TRACKER_DEFAULTS
+
+    h = hashlib.sha256(json.dumps([sc["video"]["tracker"], TRACKER_DEFAULTS, repr(LIVE_DETECTOR)],
+                                  sort_keys=True, default=str).encode())
+    root = Path(__file__).resolve().parents[3]
+    for src in ("fusion/sort.py", "gcs/perception.py"):
+        h.update((root / src).read_bytes())
+    return cache_dir("pets09") / f"tracks_{sc['video']['tracker']}_{h.hexdigest()[:12]}.txt"
+
+
 def _load_mot(path: Path):
     import numpy as np
 
@@ -279,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
-    from drivers.datasets import BENCHMARKS, DataError, cache_dir, vtest_avi
+    from drivers.datasets import BENCHMARKS, DataError, vtest_avi
 
     path = SCENARIO_DIR / f"{args.scenario}.toml"
     try:
@@ -298,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"gcs eval fusion-pets: unknown method '{m}' (valid: {', '.join(METHODS)})")
             return 2
     gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
-    tracks_path = Path(args.tracks) if args.tracks else cache_dir("pets09") / f"tracks_{sc['video']['tracker']}.txt"
+    tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
     if not tracks_path.is_file() or tracks_path.stat().st_size == 0:
         try:
             video = vtest_avi()

@@ -191,17 +191,17 @@ def _variant(terms, keep: set[str]):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from drivers.datasets import BENCHMARKS, cache_dir
+    from drivers.datasets import BENCHMARKS
     from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
     from fusion.motion_terms import TERMS
-    from gcs.lab.evals.fusion_pets import _load_mot, build_stream
+    from gcs.lab.evals.fusion_pets import _load_mot, build_stream, own_tracks_path
 
     sc = tomllib.loads((SCENARIO_DIR / f"{args.scenario}.toml").read_text())
     if args.compass_offset_deg is not None:
         sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
-    tracks_path = Path(args.tracks) if args.tracks else cache_dir("pets09") / f"tracks_{sc['video']['tracker']}.txt"
+    tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
     if not tracks_path.is_file():
         print(f"gcs eval motion-terms: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)")
         return 1
