@@ -60,3 +60,18 @@ def feed(matcher: Matcher, events: Iterable[VideoObs | WatchObs],
     step = grouper.flush()
     if step is not None:
         yield step, matcher.add_video_step(step.t_s, step.obs)
+
+
+def in_hindsight(steps: list[list[Tag]]) -> list[list[Tag]]:
+    """The tags a reviewer reads after the flight: every tag of a track carries the watch, confidence
+    and state the track ended with (its last tag), over the track's whole length; times unchanged.
+    Causal tags say what the station knew then; these say what the whole track showed."""
+    import dataclasses
+
+    final: dict[str, Tag] = {}
+    for tags in steps:
+        for tg in tags:
+            final[tg.track_id] = tg
+    return [[dataclasses.replace(tg, watch_id=final[tg.track_id].watch_id,
+                                 confidence=final[tg.track_id].confidence, state=final[tg.track_id].state)
+             for tg in tags] for tags in steps]

@@ -513,6 +513,31 @@ def test_rerun_fusion_is_stored_beside_live_and_causal(crowd_mission, tmp_path):
     assert part[:len(before_cut)] == before_cut
 
 
+def test_a_hindsight_rerun_gives_each_track_the_tag_it_ended_with_over_its_whole_length(crowd_mission, tmp_path):
+    import shutil
+
+    _, path = crowd_mission
+    copy = tmp_path / "copy"
+    shutil.copytree(path, copy)
+    for extra in ([], ["--hindsight"]):
+        r = _gcs("missions", "rerun", str(copy), "--method", "paper-posture", *extra)
+        assert r.returncode == 0 and "steps re-computed" in r.stdout, r.stderr
+    assert "paper-posture+hindsight" in r.stdout
+    with Mission.open(copy) as m:
+        assert m.methods() == ["live", "paper-posture", "paper-posture+hindsight"]
+        causal = _rerun_tag_sets(m)
+        seen = _rerun_tag_sets(m, "paper-posture+hindsight")
+    assert [t for t, _ in seen] == [t for t, _ in causal]  # the same steps at the same times
+    final = {tr: w for _, tags in causal for tr, w in tags}
+    assert len(set(final.values()) - {None}) >= 3, final  # the causal run ended with tags to carry
+    changed = 0
+    for (_, before), (_, after) in zip(causal, seen):
+        assert [tr for tr, _ in after] == [tr for tr, _ in before]
+        assert all(w == final[tr] for tr, w in after)
+        changed += sum(a != b for a, b in zip(after, before))
+    assert changed > 0  # early steps, before the causal run knew, now carry the final tag
+
+
 def test_a_busy_database_delays_the_recording_but_does_not_stop_it(tmp_path):
     from gcs.recording.replay import rerun_fusion
 

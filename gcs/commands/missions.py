@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     fp.add_argument("--method", required=True, help="a fusion method name (fusion.identity.METHODS)")
     fp.add_argument("--watch-model", metavar="ONNX", default=None,
                     help="re-classify the watch postures from the recorded IMU with this watch posture model first")
+    fp.add_argument("--hindsight", action="store_true",
+                    help="every tag of a track carries the tag the track ended with (what the whole track showed; "
+                         "stored as METHOD+hindsight)")
     sp = sub.add_parser("search", help="where was a person, and when: intervals by watch id or name")
     sp.add_argument("mission")
     sp.add_argument("who", help="watch id or (consented) name")
@@ -114,9 +117,10 @@ def _run(args: argparse.Namespace) -> int:
         from gcs.recording.replay import rerun_fusion
 
         label = args.method if not args.watch_model else f"{args.method}+{Path(args.watch_model).name}"
+        label += "+hindsight" if args.hindsight else ""
         if args.watch_model and not Path(args.watch_model).is_file():
             raise ValueError(f"no watch posture model at {args.watch_model}")
-        steps = rerun_fusion(args.mission, args.method, watch_model=args.watch_model)
+        steps = rerun_fusion(args.mission, args.method, watch_model=args.watch_model, hindsight=args.hindsight)
         print(f"{label}: {steps} steps re-computed; review with --method {label}")
         return 0
     if args.action == "search":

@@ -437,7 +437,7 @@ def _camera(text: str | None) -> CameraPose | None:
 # ---------------------------------------------------------------- re-run fusion
 
 def rerun_fusion(mission: "Mission | str | Path", method: str, *, watch_model: str | Path | None = None,
-                 name: str | None = None, **options) -> int:
+                 name: str | None = None, hindsight: bool = False, **options) -> int:
     """Re-compute the mission's tags with a fusion method (`fusion.identity` registry). The recorded
     posture stream goes, emission by emission in the order the live fusion stage read it, through the
     same engine (fusion.identity_engine) with the live settings (the mission's `fusion` config), so a
@@ -446,12 +446,17 @@ def rerun_fusion(mission: "Mission | str | Path", method: str, *, watch_model: s
     itself (fusion.posture_engine), each emission made when the live one was, from the batches the
     station had by then. The tags are stored as tag sets under `name` (default: the method, plus
     "+<model file>"), replacing an earlier re-run of that name, so review and exports can show them
-    beside the live ones. Returns the number of steps."""
+    beside the live ones. With `hindsight`, every tag of a track carries the tag the track ended
+    with (fusion.steps.in_hindsight; stored as "<label>+hindsight"): what the whole track showed,
+    for review, not what the station knew at the time. Returns the number of steps."""
     from fusion.identity_engine import FusionEngine
+    from fusion.steps import in_hindsight
 
     if method == "live":
         raise ValueError("'live' is what the station had; pick a fusion method to re-run")
     label = name or (method if watch_model is None else f"{method}+{Path(watch_model).name}")
+    if hindsight and name is None:
+        label += "+hindsight"
     if is_live(mission.path if isinstance(mission, Mission) else mission):
         raise RecorderError("this mission is being recorded right now; re-run fusion after the flight")
     own = not isinstance(mission, Mission)
@@ -470,27 +475,25 @@ def rerun_fusion(mission: "Mission | str | Path", method: str, *, watch_model: s
         con.execute("BEGIN IMMEDIATE")
         con.execute("DELETE FROM tags WHERE set_id IN (SELECT id FROM tag_sets WHERE method = ?)", (label,))
         con.execute("DELETE FROM tag_sets WHERE method = ?", (label,))
-        steps = 0
-
-        def store(t_s: float, tags: list[Tag]) -> None:  # as the live station stored the step's tags
-            nonlocal steps
-            sid = con.execute("INSERT INTO tag_sets (t_s, method) VALUES (?, ?)", (t_s, label)).lastrowid
-            con.executemany("INSERT INTO tags VALUES (?,?,?,?,?,?)",
-                            [(sid, float(tg.t_s), tg.track_id, tg.watch_id, float(tg.confidence), tg.state)
-                             for tg in tags])
-            steps += 1
-
+        done: list[tuple[float, list[Tag]]] = []  # (station time the live station had them, the step's tags)
         last_t = None
         for t_s, est in stream:
             tags = engine.push(est)  # tags of the step this estimate closed: live had them by the last one
             if tags:
-                store(last_t, tags)
+                done.append((last_t, tags))
             last_t = t_s
         tags = engine.flush()
         if tags:
-            store(last_t, tags)
+            done.append((last_t, tags))
+        if hindsight:
+            done = list(zip([t for t, _ in done], in_hindsight([tags for _, tags in done])))
+        for t_s, tags in done:  # as the live station stored each step's tags
+            sid = con.execute("INSERT INTO tag_sets (t_s, method) VALUES (?, ?)", (t_s, label)).lastrowid
+            con.executemany("INSERT INTO tags VALUES (?,?,?,?,?,?)",
+                            [(sid, float(tg.t_s), tg.track_id, tg.watch_id, float(tg.confidence), tg.state)
+                             for tg in tags])
         con.execute("COMMIT")
-        return steps
+        return len(done)
     except BaseException:
         if m.con.in_transaction:
             m.con.execute("ROLLBACK")

@@ -48,7 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def offline(tags):
-    """The review's re-run: every observation of a track gets the tag the track ended with."""
+    """The review's hindsight re-run (`gcs missions rerun --hindsight`, fusion.steps.in_hindsight) on
+    this eval's flat tags: every observation of a track gets the tag the track ended with."""
     last = {}
     for t, tr, w, c in tags:
         last[tr] = (w, c)
