@@ -63,6 +63,14 @@ _first = operator.itemgetter(0)
 _GEMM_SERIAL = 262144  # OpenBLAS runs a product of M*N*K up to this on the calling thread alone
 
 
+def _room_for_row(a: np.ndarray, row: int) -> np.ndarray:
+    """`a` (one NaN-filled row per track row) with room for track row `row`, grown as `_new_row`
+    grows the track table (by max(16, rows)): for a subclass's own per-row state."""
+    if row < len(a):
+        return a
+    return np.concatenate([a, np.full((max(16, len(a)),) + a.shape[1:], np.nan)])
+
+
 def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a @ b (2-D) in row blocks small enough for OpenBLAS's single-threaded path.
 

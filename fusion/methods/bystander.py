@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtri
 
-from fusion.methods.aerotag import _NP, _matmul
+from fusion.methods.aerotag import _NP, _matmul, _room_for_row
 from fusion.methods.pairwise import PairwiseMatcher
 
 _MAD = 1.4826  # MAD to standard deviation for a normal distribution
@@ -63,9 +63,7 @@ class BystanderMatcher(PairwiseMatcher):
     # ------------------------------------------------------------ repeats
     def _new_row(self, track_id: str) -> int:
         r = super()._new_row(track_id)
-        if r >= len(self._prev_pv):
-            grow = np.full((max(16, len(self._prev_pv)), _NP), np.nan)
-            self._prev_pv = np.concatenate([self._prev_pv, grow])
+        self._prev_pv = _room_for_row(self._prev_pv, r)
         return r
 
     def _settle(self, t_s, step) -> None:

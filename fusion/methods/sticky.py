@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.identity import VideoObs
-from fusion.methods.aerotag import _NP
-from fusion.methods.calibrated import CalibratedMatcher, _dirichlet
+from fusion.methods.aerotag import _NP, _room_for_row
+from fusion.methods.calibrated import CalibratedMatcher
 
 
 def _chain(start: float, advance: float, phases: int) -> np.ndarray:
@@ -123,9 +123,7 @@ class StickyMatcher(CalibratedMatcher):
 
     def _new_row(self, track_id: str) -> int:
         r = super()._new_row(track_id)
-        if r >= len(self._prev_pv):
-            grow = np.full((max(16, len(self._prev_pv)), _NP), np.nan)
-            self._prev_pv = np.concatenate([self._prev_pv, grow])
+        self._prev_pv = _room_for_row(self._prev_pv, r)
         return r
 
     def _grow(self) -> None:

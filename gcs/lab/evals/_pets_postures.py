@@ -22,16 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.models import model_path, sha256_file
+
 PERIOD_S = 0.5  # the station's posture_period_s
 CACHE_VERSION = "1"  # bump when what is cached (crops, order) changes
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _boxes_xyxy(rows: np.ndarray) -> np.ndarray:
@@ -41,11 +35,10 @@ def _boxes_xyxy(rows: np.ndarray) -> np.ndarray:
 def pose_cache_key(video: Path, tracks: np.ndarray, variant: str, max_frames: int | None) -> str:
     """A hash of everything the skeletons depend on: the video's bytes, the tracks' frames, ids and
     boxes, the pose model's bytes and its variant."""
-    from fusion.models import model_path
     from fusion.pose import VARIANTS
 
     h = hashlib.sha256()
-    for part in (CACHE_VERSION, _sha256(video), _sha256(model_path(VARIANTS[variant][0])), variant,
+    for part in (CACHE_VERSION, sha256_file(video), sha256_file(model_path(VARIANTS[variant][0])), variant,
                  str(max_frames)):
         h.update(part.encode() + b"\0")
     h.update(np.ascontiguousarray(tracks[:, :6], np.float64).tobytes())
@@ -237,7 +230,7 @@ def held_out_video_models(*, cache: Path | None = None, progress=print) -> dict[
     h = hashlib.sha256(json.dumps({k: cfg[k] for k in ("seed", "frames", "rate_hz", "pca", "epochs", "lr", "batch",
                                                        "people", "views", "low_views")}, sort_keys=True).encode())
     for src in ("gcs/lab/training/video.py", "gcs/lab/posture_data.py", "fusion/video_posture.py"):
-        h.update(_sha256(root / src).encode())
+        h.update(sha256_file(root / src).encode())
     out = {committed: DEFAULT_MODEL}
     for fold in range(PETS_FOLDS):
         if fold == committed:
