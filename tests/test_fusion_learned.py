@@ -139,6 +139,10 @@ def test_pets_id_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
     assert "unknown method" in capsys.readouterr().out
     assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
     assert "no tracks" in capsys.readouterr().out
+    assert pets_id.run(p.parse_args(["--scenario", "no-such-scenario"])) == 2
+    assert "no-such-scenario.toml" in capsys.readouterr().out
+    assert pets_id.run(p.parse_args(["--scenario", "demo"])) == 2
+    assert "not a replay scenario" in capsys.readouterr().out
 
 
 def test_weights_fitted_on_pets_people_are_positive_and_discounted_for_persistence():

@@ -190,3 +190,7 @@ def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
     assert "--variants from" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
     assert "no tracks" in capsys.readouterr().out
+    assert motion_terms.run(p.parse_args(["--scenario", "no-such-scenario"])) == 2
+    assert "no-such-scenario.toml" in capsys.readouterr().out
+    assert motion_terms.run(p.parse_args(["--scenario", "demo"])) == 2
+    assert "not a replay scenario" in capsys.readouterr().out

@@ -65,6 +65,42 @@ def own_tracks_path(sc: dict) -> Path:
     return cache_dir("pets09") / f"tracks_{sc['video']['tracker']}_{h.hexdigest()[:12]}.txt"
 
 
+class InputError(Exception):
+    """A PETS eval's input is missing or wrong: the message to print and the exit code."""
+
+    def __init__(self, message: str, rc: int):
+        super().__init__(message)
+        self.rc = rc
+
+
+def load_scenario(command: str, name: str, compass_offset_deg: float | None) -> dict:
+    """The replay scenario `name` under missions/scenarios/, its compass offset overridden when given."""
+    from drivers.sim.scenario import SCENARIO_DIR
+
+    path = SCENARIO_DIR / f"{name}.toml"
+    try:
+        sc = tomllib.loads(path.read_text())
+    except (FileNotFoundError, tomllib.TOMLDecodeError) as e:
+        raise InputError(f"{command}: {path}: {e}", 2) from None
+    if sc.get("kind") != "replay":
+        raise InputError(f"{command}: {path} is not a replay scenario (kind = \"replay\")", 2)
+    if compass_offset_deg is not None:
+        sc["watches"]["compass_offset_deg"] = compass_offset_deg
+    return sc
+
+
+def load_inputs(command: str, args: argparse.Namespace):
+    """(scenario, ground truth, tracks, tracks' path) for an eval that fuses already-made tracks:
+    `--tracks FILE` or the station's own cached ones, which `gcs eval fusion-pets` makes."""
+    from drivers.datasets import BENCHMARKS
+
+    sc = load_scenario(command, args.scenario, args.compass_offset_deg)
+    tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
+    if not tracks_path.is_file():
+        raise InputError(f"{command}: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)", 1)
+    return sc, _load_mot(BENCHMARKS / sc["video"]["gt"]), _load_mot(tracks_path), tracks_path
+
+
 def _load_mot(path: Path):
     import numpy as np
 
@@ -293,22 +329,15 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None, *
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
     from drivers.datasets import BENCHMARKS, DataError, vtest_avi
 
-    path = SCENARIO_DIR / f"{args.scenario}.toml"
     try:
-        sc = tomllib.loads(path.read_text())
-    except (FileNotFoundError, tomllib.TOMLDecodeError) as e:
-        print(f"gcs eval fusion-pets: {path}: {e}")
-        return 2
-    if sc.get("kind") != "replay":
-        print(f"gcs eval fusion-pets: {path} is not a replay scenario (kind = \"replay\")")
-        return 2
-    if args.compass_offset_deg is not None:
-        sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
+        sc = load_scenario("gcs eval fusion-pets", args.scenario, args.compass_offset_deg)
+    except InputError as e:
+        print(e)
+        return e.rc
     methods = [m for m in args.methods.split(",") if m]
     for m in methods:
         if m not in METHODS:

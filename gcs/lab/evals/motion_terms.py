@@ -14,8 +14,6 @@ watchless person's observations given a watch.
 from __future__ import annotations
 
 import argparse
-import tomllib
-from pathlib import Path
 
 BASELINES = "pairwise,aerotag,calibrated,paper-posture,paper-trajectory"
 
@@ -191,28 +189,22 @@ def _variant(terms, keep: set[str]):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from drivers.datasets import BENCHMARKS
-    from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
     from fusion.motion_terms import TERMS
-    from gcs.lab.evals.fusion_pets import _load_mot, build_stream, own_tracks_path
+    from gcs.lab.evals.fusion_pets import InputError, build_stream, load_inputs
 
-    sc = tomllib.loads((SCENARIO_DIR / f"{args.scenario}.toml").read_text())
-    if args.compass_offset_deg is not None:
-        sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
-    tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
-    if not tracks_path.is_file():
-        print(f"gcs eval motion-terms: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)")
-        return 1
+    try:
+        sc, gt, tracks, tracks_path = load_inputs("gcs eval motion-terms", args)
+    except InputError as e:
+        print(e)
+        return e.rc
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in METHODS]
     if bad or args.folds < 2:
         print(f"gcs eval motion-terms: unknown method {bad} (valid: {', '.join(METHODS)})" if bad
               else "gcs eval motion-terms: --folds must be >= 2")
         return 2
-    gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
-    tracks = _load_mot(tracks_path)
     train_seeds = [int(s) for s in args.train_seeds.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
     if set(train_seeds) & set(seeds):

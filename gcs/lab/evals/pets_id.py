@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import tomllib
-from pathlib import Path
 
 BASELINES = "aerotag,pairwise,bystander,calibrated,paper-posture,paper-trajectory"
 LEARNED_TERMS = ("moving", "turn", "onset")
@@ -168,20 +166,16 @@ def _pct(x) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.datasets import BENCHMARKS
-    from drivers.sim.scenario import SCENARIO_DIR
     from fusion.identity import METHODS
     from fusion.identity_sim import run_matcher
-    from gcs.lab.evals.fusion_pets import _load_mot, build_stream, own_tracks_path
+    from gcs.lab.evals.fusion_pets import InputError, build_stream, load_inputs
     from gcs.lab.evals.motion_terms import learn, score
 
-    sc = tomllib.loads((SCENARIO_DIR / f"{args.scenario}.toml").read_text())
-    if args.compass_offset_deg is not None:
-        sc["watches"]["compass_offset_deg"] = args.compass_offset_deg
-    tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
-    if not tracks_path.is_file():
-        print(f"gcs eval pets-id: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)")
-        return 1
+    try:
+        sc, gt, tracks, tracks_path = load_inputs("gcs eval pets-id", args)
+    except InputError as e:
+        print(e)
+        return e.rc
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in METHODS]
     train_seeds = [int(s) for s in args.train_seeds.split(",")]
@@ -196,8 +190,6 @@ def run(args: argparse.Namespace) -> int:
     scales = [float(s) for s in args.scales.split(",")]
     floors = [float(s) for s in args.floors.split(",")]
     priors = [float(s) for s in args.heading_priors.split(",")]
-    gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
-    tracks = _load_mot(tracks_path)
     people = sorted({int(i) for i in gt[gt[:, 6] != 0][:, 1]})
     folds = [set(people[f::args.folds]) for f in range(args.folds)]
     print(f"PETS09-S2L1, tracks {tracks_path.name}, compass offset U(±{sc['watches'].get('compass_offset_deg', 0)}°): "
