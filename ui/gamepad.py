@@ -60,6 +60,11 @@ class StickLink:
     `GET /gamepad.js` serves the page script; `/sticks?key=K` is one page's stick channel, K given by
     `open()` and revoked by `close()`."""
 
+    SCRIPT = SCRIPT
+    SOCKET_PATH = "/sticks"
+    SCRIPT_PATH = "/gamepad.js"
+    BOOT_GLOBAL = "__aerotagGamepad"  # where the loader leaves the script's settings, once per page
+
     def __init__(self, host: str, *, ssl_context: ssl.SSLContext | None = None, port: int = 0) -> None:
         self.host, self.requested_port, self.ssl_context = host, port, ssl_context
         self.port = 0
@@ -69,7 +74,7 @@ class StickLink:
         self._loop = asyncio.new_event_loop()
         self._server = None
         self._thread = threading.Thread(target=self._loop.run_forever, name="web-sticks", daemon=True)
-        self._script = SCRIPT.read_bytes()
+        self._script = self.SCRIPT.read_bytes()
 
     @property
     def scheme(self) -> str:
@@ -125,14 +130,26 @@ class StickLink:
         for c in conns:
             asyncio.run_coroutine_threadsafe(c.close(1008, "page closed"), self._loop)
 
+    def loader(self, key: str) -> str:
+        """An `<img>` for a page's client-scoped HTML whose `onerror` loads this link's script (once per
+        page) with the page's socket URL for `key`, on the host the browser reached the view by."""
+        boot = {"url": f"{self.scheme}://HOST:{self.port}{self.SOCKET_PATH}?key={key}",
+                "script": f"{'https' if self.ssl_context else 'http'}://HOST:{self.port}{self.SCRIPT_PATH}"}
+        g = self.BOOT_GLOBAL
+        js = (f"if(!window.{g}){{var h=location.hostname.indexOf(':')>=0?'['+location.hostname+']'"
+              ":location.hostname,c=" + json.dumps(boot).replace('"', "'") + ";c.url=c.url.replace('HOST',h);"
+              f"c.script=c.script.replace('HOST',h);window.{g}=c;var s=document.createElement"
+              "('script');s.src=c.script;document.head.appendChild(s);}")
+        return f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
+
     def _http(self, connection, request):
         from websockets.datastructures import Headers
         from websockets.http11 import Response
 
         path = urlsplit(request.path).path
-        if request.headers.get("Upgrade", "").lower() == "websocket" and path == "/sticks":
+        if request.headers.get("Upgrade", "").lower() == "websocket" and path == self.SOCKET_PATH:
             return None
-        if path == "/gamepad.js":
+        if path == self.SCRIPT_PATH:
             return Response(http.HTTPStatus.OK, "OK", Headers({
                 "Content-Type": "application/javascript; charset=utf-8", "Cache-Control": "no-cache",
                 "Content-Length": str(len(self._script))}), self._script)
@@ -186,18 +203,10 @@ class GamepadLine:
         self.state = ""
         self._told_refusal_s = -math.inf
         self.key = link.open(self._on_message)
-        boot = {"url": f"{link.scheme}://HOST:{link.port}/sticks?key={self.key}",
-                "script": f"{'https' if link.ssl_context else 'http'}://HOST:{link.port}/gamepad.js"}
-        # the page's own host name, as the browser reached the view (the link listens on the same host)
-        loader = ("if(!window.__aerotagGamepad){var h=location.hostname.indexOf(':')>=0?'['+location.hostname+']'"
-                  ":location.hostname,c=" + json.dumps(boot).replace('"', "'") + ";c.url=c.url.replace('HOST',h);"
-                  "c.script=c.script.replace('HOST',h);window.__aerotagGamepad=c;var s=document.createElement"
-                  "('script');s.src=c.script;document.head.appendChild(s);}")
         self.html = gui.add_html(
             "<div data-aerotag='gamepad' data-state='loading' style='font-size:12px;padding:0 6px' "
             f"title='{HELP}'>"
-            "<span data-aerotag='gamepad-text'>Gamepad: starting</span>"
-            f"<img alt='' src='data:,' style='display:none' onerror=\"{loader}\"></div>")
+            f"<span data-aerotag='gamepad-text'>Gamepad: starting</span>{link.loader(self.key)}</div>")
 
     def close(self) -> None:
         self.link.close(self.key)

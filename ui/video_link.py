@@ -22,8 +22,6 @@ OffscreenCanvas never connects and keeps the viser image.
 from __future__ import annotations
 
 import asyncio
-import http
-import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -34,8 +32,6 @@ from ui.gamepad import StickLink
 log = logging.getLogger("ui.video_link")
 
 SCRIPT = Path(__file__).with_name("video.js")
-SOCKET_PATH = "/video"
-SCRIPT_PATH = "/video.js"
 
 
 class _Newest:
@@ -58,9 +54,13 @@ class VideoLink(StickLink):
     `GET /video.js` serves the page script; `/video?key=K` is one page's frame channel, K given by
     `open()` and revoked by `close()`; `push(K, jpeg)` offers that page its newest frame."""
 
+    SCRIPT = SCRIPT
+    SOCKET_PATH = "/video"
+    SCRIPT_PATH = "/video.js"
+    BOOT_GLOBAL = "__aerotagVideo"
+
     def __init__(self, host: str, *, ssl_context=None, port: int = 0) -> None:
         super().__init__(host, ssl_context=ssl_context, port=port)
-        self._script = SCRIPT.read_bytes()
         self._newest: dict[str, _Newest] = {}
 
     def start(self) -> "VideoLink":
@@ -93,19 +93,6 @@ class VideoLink(StickLink):
         slot = self._newest.get(key)
         if slot is not None:
             slot.offer(data)
-
-    def _http(self, connection, request):
-        from websockets.datastructures import Headers
-        from websockets.http11 import Response
-
-        path = urlsplit(request.path).path
-        if request.headers.get("Upgrade", "").lower() == "websocket" and path == SOCKET_PATH:
-            return None
-        if path == SCRIPT_PATH:
-            return Response(http.HTTPStatus.OK, "OK", Headers({
-                "Content-Type": "application/javascript; charset=utf-8", "Cache-Control": "no-cache",
-                "Content-Length": str(len(self._script))}), self._script)
-        return Response(http.HTTPStatus.NOT_FOUND, "Not Found", Headers({"Content-Length": "0"}), b"")
 
     async def _serve(self, conn) -> None:
         key = parse_qs(urlsplit(conn.request.path).query).get("key", [""])[0]
@@ -145,16 +132,7 @@ class VideoLine:
         self.link = link
         self.drawing = False
         self.key = link.open(self._on_message)
-        boot = {"url": f"{link.scheme}://HOST:{link.port}{SOCKET_PATH}?key={self.key}",
-                "script": f"{'https' if link.ssl_context else 'http'}://HOST:{link.port}{SCRIPT_PATH}"}
-        # the page's own host name, as the browser reached the view (the link listens on the same host)
-        loader = ("if(!window.__aerotagVideo){var h=location.hostname.indexOf(':')>=0?'['+location.hostname+']'"
-                  ":location.hostname,c=" + json.dumps(boot).replace('"', "'") + ";c.url=c.url.replace('HOST',h);"
-                  "c.script=c.script.replace('HOST',h);window.__aerotagVideo=c;var s=document.createElement"
-                  "('script');s.src=c.script;document.head.appendChild(s);}")
-        self.html = gui.add_html(
-            "<div data-aerotag='video-live' style='line-height:0'>"
-            f"<img alt='' src='data:,' style='display:none' onerror=\"{loader}\"></div>")
+        self.html = gui.add_html(f"<div data-aerotag='video-live' style='line-height:0'>{link.loader(self.key)}</div>")
 
     def push(self, data: bytes) -> None:
         self.link.push(self.key, data)
