@@ -90,9 +90,19 @@ def hapt_other(w) -> Split:
                  np.full(int(m.sum()), "hapt_other"))
 
 
-def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 60.0, hop_s: float = 1.0) -> Split:
+WATCH_LABEL_TAIL_S = 2.0  # a watch window's label: the posture of its last 2 s (None: pure windows only)
+
+
+def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 60.0, hop_s: float = 1.0,
+                      label_tail_s: float | None = WATCH_LABEL_TAIL_S) -> Split:
     """Simulated wrist IMU windows (6 s at 20 Hz) of stand / walk / jump and lying still after a fall
-    (labelled stand: still_not_lying) from drivers/sim (sim_watch_stream)."""
+    (labelled stand: still_not_lying) from drivers/sim (sim_watch_stream).
+
+    Each window is labelled by what the wearer does in its last `label_tail_s` (a window whose first
+    seconds hold a jump and whose end is standing is *stand*): the station stamps a classification
+    with its window's newest sample, and the video side says what the person does then. With
+    `label_tail_s=None` only windows of one posture throughout are kept (a model trained so says
+    *jump* for the whole 6 s after a 2-s jump)."""
     from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES
 
     xs, ys, gs = [], [], []
@@ -101,11 +111,12 @@ def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 
         n = len(acc)
         idx = posture_index_per_sample(posture, WINDOW_RATE_HZ)
         # lying still is still (still_not_lying); the falling itself keeps its label, so a window
-        # holding a fall and the lying after it is mixed and left out: the network learns how the
-        # wrist moves, the fall is fusion.wrist_fall's
+        # whose end holds the fall is mixed and left out: the network learns how the wrist moves,
+        # the fall is fusion.wrist_fall's
         idx[activity == "lie"] = POSTURES.index("stand")
         starts = np.arange(0, n - WINDOW_SAMPLES + 1, max(1, int(round(hop_s * WINDOW_RATE_HZ))))
-        labels = window_labels(idx, starts, WINDOW_SAMPLES)
+        tail = None if label_tail_s is None else int(round(label_tail_s * WINDOW_RATE_HZ))
+        labels = window_labels(idx, starts, WINDOW_SAMPLES, tail=tail)
         for s0, lab in zip(starts, labels):
             if lab < 0:
                 continue
@@ -252,15 +263,20 @@ def posture_index_per_sample(posture: np.ndarray, rate_hz: float) -> np.ndarray:
     return idx
 
 
-def window_labels(idx: np.ndarray, starts: np.ndarray, length: int, purity: float = 0.9) -> np.ndarray:
-    """Label of each window [s, s+length): the posture of at least `purity` of its samples, else -1."""
+def window_labels(idx: np.ndarray, starts: np.ndarray, length: int, purity: float = 0.9,
+                  tail: int | None = None) -> np.ndarray:
+    """Label of each window [s, s+length): the posture of at least `purity` of its samples, else -1.
+    With `tail`, of its last `tail` samples only: what the person is doing at the window's end (the
+    time its classification is stamped with), whatever came before in the window."""
     k = len(POSTURES)
     onehot = np.zeros((len(idx) + 1, k), np.int64)
     onehot[1:][idx >= 0, idx[idx >= 0]] = 1
     cum = np.cumsum(onehot, 0)
-    counts = cum[starts + length] - cum[starts]
+    starts = np.asarray(starts)
+    n = length if tail is None else min(int(tail), length)
+    counts = cum[starts + length] - cum[starts + length - n]
     lab = counts.argmax(1)
-    return np.where(counts.max(1) >= purity * length, lab, -1)
+    return np.where(counts.max(1) >= purity * n, lab, -1)
 
 
 # ---------------------------------------------------------------- drone views of skeletons
