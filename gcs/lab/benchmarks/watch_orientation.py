@@ -113,8 +113,10 @@ def run(args: argparse.Namespace) -> int:
     still = te.y == stand
     xr = rotated(te.x[still], rng)
     judge("still_hapt_heldout_random", xr[..., :3], xr[..., 3:])
+    # windows still throughout (label_tail_s=None): a window ending in the lying after a fall holds the
+    # impact, and reading it "fall" is right
     sim = sim_watch_windows(SIM_TEST_PEOPLE if not args.quick else range(20, 22), seed=args.seed,
-                            seconds_per_posture=20.0 if args.quick else 60.0)
+                            seconds_per_posture=20.0 if args.quick else 60.0, label_tail_s=None)
     xs = rotated(sim.x[sim.y == stand], rng)
     judge("still_sim_heldout_random", xs[..., :3], xs[..., 3:])
     parts = [out[k] for k in ("still_ideal_random", "still_hapt_heldout_random", "still_sim_heldout_random")]
