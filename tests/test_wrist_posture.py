@@ -184,3 +184,24 @@ def test_the_fall_gate_needs_impact_stillness_and_tilt_together():
     out = FallGate(rate_hz=20.0).apply(acc, gyro, probs)
     assert out[0, 3] > 0.9  # impact, lying still, at a new tilt: a fall
     assert (out[1:, 3] == 0).all() and np.allclose(out[1:, 0], 0.95)  # any one missing: still
+
+
+@pytest.mark.parametrize("wrist", ["left", "right"])
+def test_after_three_jumps_the_watch_reads_stand_again_within_three_seconds(wrist):
+    """A label says what the wearer does at its window's end: three jumps (about 4 s) inside a 6 s
+    window of standing are *jump* while they last and *stand* soon after, not for the window's 6 s
+    (a model trained on one-posture windows said *jump* for 8 s after such a series, and the fusion
+    read the wearer's own watch as disagreeing with the video)."""
+    from drivers.sim import human as H
+    from drivers.sim.imu import Impairments, watch_imu
+
+    m = H.simulate_person([H.stand(10), H.jump(3), H.stand(12)], seed=3, rate_hz=100.0)
+    jumping = np.flatnonzero(m.posture == "jump")
+    t_end = m.t0_s + jumping[-1] / m.rate_hz  # the last jump's landing
+    s = watch_imu(m, wrist, Impairments(rate_hz=RATE), watch_id="w01", seed=3)
+    said, _ = _watch_only_alerts([b for _, b in s.batches(seed=3)])
+    t = 0.5 * (1 + np.arange(len(said)))  # emission k at (k + 1) * 0.5 s, the newest sample's time
+    lab = np.array(said)
+    assert "jump" in set(lab[(t > t_end - 3.0) & (t <= t_end + 1.0)])  # the jumps are seen
+    assert set(lab[t >= t_end + 3.0]) == {"stand"}  # and are over within 3 s of the last landing
+    assert set(lab[(t >= 7.0) & (t < t_end - 5.0)]) == {"stand"}  # the window full: standing before
