@@ -101,8 +101,8 @@ def sim_watch_windows(people: range, *, seed: int, seconds_per_posture: float = 
     Each window is labelled by what the wearer does in its last `label_tail_s` (a window whose first
     seconds hold a jump and whose end is standing is *stand*): the station stamps a classification
     with its window's newest sample, and the video side says what the person does then. With
-    `label_tail_s=None` only windows of one posture throughout are kept (a model trained so says
-    *jump* for the whole 6 s after a 2-s jump)."""
+    `label_tail_s=None` only windows of one posture throughout are kept (a model trained on those
+    said *jump* for 8 s around a series of three jumps in the demo: docs/posture.md)."""
     from fusion.watch_posture import WINDOW_RATE_HZ, WINDOW_SAMPLES
 
     xs, ys, gs = [], [], []
