@@ -6,21 +6,18 @@ and a page whose video link goes down, still get the video through viser's image
 the video socket without a live page key gets no frame. Its latency is `gcs bench web-latency`'s
 figure, not a test's.
 """
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from conftest import wait_until
 from gcs.lab.benchmarks import _browser as B
-from test_browser_web import make_station, urls
+from test_browser_web import ARTIFACTS, ctx, make_station, urls  # noqa: F401 (ctx: the browser fixture)
 
 import ui_synthetic as syn
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not B.chromium_available(), reason="needs Debian chromium (make sysdeps)")]
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 NO_OFFSCREEN_JS = "delete HTMLCanvasElement.prototype.transferControlToOffscreen;"
 
 
@@ -29,13 +26,6 @@ def running():
     st = syn.StationThread(make_station(), duration_s=3600.0).start()  # outlasts the module's pages under load
     yield st
     st.stop()
-
-
-@pytest.fixture(scope="module")
-def ctx():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with B.browser(viewport=(1280, 800)) as c:
-        yield c
 
 
 def new_frames(page, path: str, after_seq: int) -> list:

@@ -64,14 +64,12 @@ def _mean(xs):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_sim import SimSetting
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    for m in methods:
-        if m not in METHODS:
-            print(f"gcs eval fusion: unknown method '{m}' (valid: {', '.join(METHODS)})")
-            return 2
+    if unknown_method("gcs eval fusion", methods):
+        return 2
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     except ValueError:

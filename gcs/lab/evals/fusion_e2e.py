@@ -169,7 +169,7 @@ def scenario_stream(name: str, *, fps: float, period: float, posture_error: floa
 
 def run(args: argparse.Namespace) -> int:
     from drivers.sim.scenario import SCENARIO_DIR
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_sim import run_matcher
 
     import tomllib
@@ -178,10 +178,8 @@ def run(args: argparse.Namespace) -> int:
         p.stem for p in SCENARIO_DIR.glob("*.toml")
         if tomllib.loads(p.read_text()).get("kind") != "replay")  # replays have their own eval
     methods = [m for m in args.methods.split(",") if m]
-    for m in methods:
-        if m not in METHODS:
-            print(f"gcs eval fusion-e2e: unknown method '{m}' (valid: {', '.join(METHODS)})")
-            return 2
+    if unknown_method("gcs eval fusion-e2e", methods):
+        return 2
     from fusion.posture import MODELS_DIR
 
     have_models = (MODELS_DIR / "posture_video.onnx").is_file() and (MODELS_DIR / "posture_watch.onnx").is_file()

@@ -49,15 +49,13 @@ def bystanders(fields: dict):
 
 
 def run(args: argparse.Namespace) -> int:
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_family import FAMILY, TUNE
     from fusion.identity_sim import SimSetting, simulate
     from gcs.lab.evals.fusion import hard_settings
 
     methods = [m for m in args.methods.split(",") if m]
-    bad = [m for m in methods if m not in METHODS]
-    if bad:
-        print(f"gcs eval fusion-family: unknown method '{bad[0]}' (valid: {', '.join(METHODS)})")
+    if unknown_method("gcs eval fusion-family", methods):
         return 2
     stats = [s for s in args.stats.split("|") if s] or list(FAMILY)
     bad = [s for s in stats if s not in FAMILY]

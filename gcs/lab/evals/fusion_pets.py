@@ -89,6 +89,15 @@ def load_scenario(command: str, name: str, compass_offset_deg: float | None) -> 
     return sc
 
 
+def add_input_arguments(p: argparse.ArgumentParser) -> None:
+    """The options `load_inputs` reads."""
+    p.add_argument("--scenario", default="pets09")
+    p.add_argument("--tracks", default=None,
+                   help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
+    p.add_argument("--compass-offset-deg", type=float, default=None,
+                   help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
+
+
 def load_inputs(command: str, args: argparse.Namespace):
     """(scenario, ground truth, tracks, tracks' path) for an eval that fuses already-made tracks:
     `--tracks FILE` or the station's own cached ones, which `gcs eval fusion-pets` makes."""
@@ -329,7 +338,7 @@ def build_stream(sc: dict, gt, tracks, seed: int, samples: dict | None = None, *
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_sim import run_matcher
     from drivers.datasets import BENCHMARKS, DataError, vtest_avi
 
@@ -339,10 +348,8 @@ def run(args: argparse.Namespace) -> int:
         print(e)
         return e.rc
     methods = [m for m in args.methods.split(",") if m]
-    for m in methods:
-        if m not in METHODS:
-            print(f"gcs eval fusion-pets: unknown method '{m}' (valid: {', '.join(METHODS)})")
-            return 2
+    if unknown_method("gcs eval fusion-pets", methods):
+        return 2
     gt = _load_mot(BENCHMARKS / sc["video"]["gt"])
     tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
     if not tracks_path.is_file() or tracks_path.stat().st_size == 0:

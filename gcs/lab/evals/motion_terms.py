@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 
+from gcs.lab.evals.fusion_pets import add_input_arguments
+
 BASELINES = "pairwise,aerotag,calibrated,paper-posture,paper-trajectory"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="pets09")
-    p.add_argument("--tracks", default=None,
-                   help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
+    add_input_arguments(p)
     p.add_argument("--train-seeds", default="1,2,3", help="watch synthesis seeds the tables are counted on")
     p.add_argument("--seeds", default="9,10,11", help="watch synthesis seeds measured on (held out)")
     p.add_argument("--folds", type=int, default=2)
@@ -31,8 +31,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pairwise + which terms, each a column: names joined by '+', 'all', and 'nocompass' "
                         "(the compass ignored: a heading table at weight 0 replaces aerotag's)")
     p.add_argument("--weight-seeds", default=None, help="of the training seeds, those the weight is chosen on (default all)")
-    p.add_argument("--compass-offset-deg", type=float, default=None,
-                   help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
     p.add_argument("--span-s", type=float, default=2.0, help="the track features' span")
     p.add_argument("--save", default=None, help="write the tables learned on ALL people here (JSON)")
 
@@ -189,7 +187,7 @@ def _variant(terms, keep: set[str]):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_sim import run_matcher
     from fusion.motion_terms import TERMS
     from gcs.lab.evals.fusion_pets import InputError, build_stream, load_inputs
@@ -200,10 +198,10 @@ def run(args: argparse.Namespace) -> int:
         print(e)
         return e.rc
     methods = [m for m in args.methods.split(",") if m]
-    bad = [m for m in methods if m not in METHODS]
-    if bad or args.folds < 2:
-        print(f"gcs eval motion-terms: unknown method {bad} (valid: {', '.join(METHODS)})" if bad
-              else "gcs eval motion-terms: --folds must be >= 2")
+    if unknown_method("gcs eval motion-terms", methods):
+        return 2
+    if args.folds < 2:
+        print("gcs eval motion-terms: --folds must be >= 2")
         return 2
     train_seeds = [int(s) for s in args.train_seeds.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]

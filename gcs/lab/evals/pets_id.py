@@ -21,6 +21,8 @@ then) and offline (the review's re-run: a track carries, over its whole length, 
 from __future__ import annotations
 
 import argparse
+
+from gcs.lab.evals.fusion_pets import add_input_arguments
 import itertools
 
 BASELINES = "aerotag,pairwise,bystander,calibrated,paper-posture,paper-trajectory"
@@ -29,9 +31,7 @@ WEIGHTED = (*LEARNED_TERMS, "posture")  # the terms a weight is fitted for
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="pets09")
-    p.add_argument("--tracks", default=None,
-                   help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
+    add_input_arguments(p)
     p.add_argument("--train-seeds", default="1,2,3", help="synthesis seeds the tables and weights are learned on")
     p.add_argument("--choose-seeds", default="1", help="of the training seeds, those the scale and floor are chosen on")
     p.add_argument("--seeds", default="9,10,11", help="synthesis seeds measured on (held out)")
@@ -41,8 +41,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--heading-priors", default="0,3",
                    help="`learned`'s heading_prior_steps tried (virtual steps at compass offset 0)")
     p.add_argument("--methods", default=BASELINES, help="baselines run beside `learned`")
-    p.add_argument("--compass-offset-deg", type=float, default=None,
-                   help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
 
 
 def offline(tags):
@@ -166,7 +164,7 @@ def _pct(x) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fusion.identity import METHODS
+    from gcs.lab.evals import unknown_method
     from fusion.identity_sim import run_matcher
     from gcs.lab.evals.fusion_pets import InputError, build_stream, load_inputs
     from gcs.lab.evals.motion_terms import learn, score
@@ -177,13 +175,11 @@ def run(args: argparse.Namespace) -> int:
         print(e)
         return e.rc
     methods = [m for m in args.methods.split(",") if m]
-    bad = [m for m in methods if m not in METHODS]
+    if unknown_method("gcs eval pets-id", methods):
+        return 2
     train_seeds = [int(s) for s in args.train_seeds.split(",")]
     choose_seeds = [int(s) for s in args.choose_seeds.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
-    if bad:
-        print(f"gcs eval pets-id: unknown method {bad} (valid: {', '.join(METHODS)})")
-        return 2
     if set(train_seeds) & set(seeds) or not set(choose_seeds) <= set(train_seeds) or args.folds < 2:
         print("gcs eval pets-id: --seeds must be held out from --train-seeds, --choose-seeds among them, --folds >= 2")
         return 2
