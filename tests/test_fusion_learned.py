@@ -124,7 +124,7 @@ def test_a_newcomer_is_tagged_sooner_when_the_other_watches_are_claimed():
     assert with_exclusion < without
 
 
-def test_pets_id_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
+def test_pets_id_refuses_to_measure_on_the_seeds_it_learns_on(capsys, tmp_path):
     import argparse
 
     from drivers.datasets import PETS_GT
@@ -139,6 +139,12 @@ def test_pets_id_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
     assert "unknown method" in capsys.readouterr().out
     assert pets_id.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
     assert "no tracks" in capsys.readouterr().out
+    (tmp_path / "bad.txt").write_text("frame id\n1 2\n")
+    assert pets_id.run(p.parse_args(["--tracks", str(tmp_path / "bad.txt")])) == 2
+    assert "not a MOTChallenge file" in capsys.readouterr().out
+    (tmp_path / "short.txt").write_text("1,2,3\n")
+    assert pets_id.run(p.parse_args(["--tracks", str(tmp_path / "short.txt")])) == 2
+    assert "3 columns" in capsys.readouterr().out
     assert pets_id.run(p.parse_args(["--scenario", "no-such-scenario"])) == 2
     assert "no-such-scenario.toml" in capsys.readouterr().out
     assert pets_id.run(p.parse_args(["--scenario", "demo"])) == 2

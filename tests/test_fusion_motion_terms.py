@@ -176,7 +176,7 @@ def test_the_station_s_posture_engine_reports_a_turning_wrist_s_yaw_rate():
     assert sum(y is not None for y in said) >= len(said) // 2
 
 
-def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
+def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys, tmp_path):
     import argparse
 
     from drivers.datasets import PETS_GT
@@ -190,6 +190,12 @@ def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys):
     assert "--variants from" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
     assert "no tracks" in capsys.readouterr().out
+    (tmp_path / "bad.txt").write_text("frame id\n1 2\n")
+    assert motion_terms.run(p.parse_args(["--tracks", str(tmp_path / "bad.txt")])) == 2
+    assert "not a MOTChallenge file" in capsys.readouterr().out
+    (tmp_path / "short.txt").write_text("1,2,3\n")
+    assert motion_terms.run(p.parse_args(["--tracks", str(tmp_path / "short.txt")])) == 2
+    assert "3 columns" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--scenario", "no-such-scenario"])) == 2
     assert "no-such-scenario.toml" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--scenario", "demo"])) == 2

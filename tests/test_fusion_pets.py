@@ -23,3 +23,18 @@ def test_pets09_with_a_perfect_tracker_tags_the_wearers():
     # people without a watch stay unknown
     bare = [w for t, tr, w, _ in tags if t > 25 and person_watch.get(truth[(t, tr)]) is None]
     assert bare and np.mean([w is None for w in bare]) > 0.7
+
+
+def test_fusion_pets_refuses_a_tracks_file_that_is_not_motchallenge_and_unknown_methods(tmp_path, capsys):
+    import argparse
+
+    from gcs.lab.evals import fusion_pets
+
+    p = argparse.ArgumentParser()
+    fusion_pets.add_arguments(p)
+    (tmp_path / "bad.txt").write_text("frame id\n1 2\n")
+    assert fusion_pets.run(p.parse_args(["--tracks", str(tmp_path / "bad.txt"), "--video-postures", "speed",
+                                         "--watch-postures", "speed"])) == 2
+    assert "not a MOTChallenge file" in capsys.readouterr().out
+    assert fusion_pets.run(p.parse_args(["--tracks", str(PETS_GT), "--methods", "aerotag,nearest"])) == 2
+    assert "unknown method 'nearest'" in capsys.readouterr().out

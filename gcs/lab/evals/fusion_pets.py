@@ -107,7 +107,18 @@ def load_inputs(command: str, args: argparse.Namespace):
     tracks_path = Path(args.tracks) if args.tracks else own_tracks_path(sc)
     if not tracks_path.is_file():
         raise InputError(f"{command}: no tracks at {tracks_path} (run `gcs eval fusion-pets` once, or give --tracks)", 1)
-    return sc, _load_mot(BENCHMARKS / sc["video"]["gt"]), _load_mot(tracks_path), tracks_path
+    return sc, _load_mot(BENCHMARKS / sc["video"]["gt"]), load_tracks(command, tracks_path), tracks_path
+
+
+def load_tracks(command: str, path: Path):
+    """A MOTChallenge tracks file as rows, or InputError saying why it is not one."""
+    try:
+        tracks = _load_mot(path)
+    except ValueError as e:
+        raise InputError(f"{command}: {path} is not a MOTChallenge file (frame,id,x,y,w,h,...): {e}", 2) from None
+    if tracks.shape[1] < 6:
+        raise InputError(f"{command}: {path} has {tracks.shape[1]} columns, a MOTChallenge file at least 6", 2)
+    return tracks
 
 
 def _load_mot(path: Path):
@@ -364,7 +375,11 @@ def run(args: argparse.Namespace) -> int:
         if r.returncode != 0:
             print("gcs eval fusion-pets: gcs track failed")
             return 1
-    tracks = _load_mot(tracks_path)
+    try:
+        tracks = load_tracks("gcs eval fusion-pets", tracks_path)
+    except InputError as e:
+        print(e)
+        return e.rc
     print(f"PETS09-S2L1: {len(np.unique(gt[:, 1]))} people in the ground truth, "
           f"{len(np.unique(tracks[:, 1]))} track ids from {tracks_path.name}")
     vpost = None
