@@ -31,16 +31,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fusion.detect import box_iou  # noqa: E402 (after the path)
+
 MIN_IOU = 0.3
 MIN_VISIBLE = 0.3
 NEAREST_S = 0.6
-
-
-def _iou(a, b) -> float:
-    x1, y1, x2, y2 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def mission_folder(path: Path) -> Path:
@@ -61,7 +56,7 @@ def truth_of_tracks(con: sqlite3.Connection):
     rows = collections.defaultdict(list)
     watch_of: dict[str, str | None] = {}
     for t, seq, tid, *box in con.execute("SELECT t_s, frame_seq, track_id, x1, y1, x2, y2 FROM tracks ORDER BY t_s"):
-        best = max(((_iou(box, pb), pid, w) for pid, w, pb in people.get(seq, [])), default=None)
+        best = max(((box_iou(box, pb), pid, w) for pid, w, pb in people.get(seq, [])), default=None)
         if best is not None and best[0] >= MIN_IOU:
             rows[tid].append((t, best[1]))
             watch_of[best[1]] = best[2]
