@@ -114,6 +114,9 @@ class Resampler:
         self._t = {c: np.empty(0) for c in self.channels}
         self._v = {c: np.empty((0, 3)) for c in self.channels}
         self._next: float | None = None  # next grid time; None = start a run when all channels have data
+        # the next samples out begin a run: kept across calls, since a gap may be found in one call
+        # and the first samples after it come out only in a later one
+        self._run_starts = True
         self.runs = 0  # runs of steady samples started (1 + gaps)
         self._lock = threading.Lock()
 
@@ -140,11 +143,10 @@ class Resampler:
         """Samples ready now: [(t of the first, samples (n, 6 or 9), whether a new run starts here)]."""
         out: list[tuple[float, np.ndarray, bool]] = []
         with self._lock:
-            new_run = self._next is None
             while all(len(self._t[c]) >= 2 for c in self.channels):
                 if self._next is None:
                     self._next = max(float(self._t[c][0]) for c in self.channels)
-                    new_run = True
+                    self._run_starts = True
                     self.runs += 1
                 end = min(float(self._t[c][-1]) for c in self.channels)
                 if self._next > end:
@@ -165,8 +167,8 @@ class Resampler:
                         tc, vc, i = self._t[c], self._v[c], right[c][:k]
                         w = ((grid[:k] - tc[i - 1]) / (tc[i] - tc[i - 1]))[:, None]
                         cols.append(vc[i - 1] * (1 - w) + vc[i] * w)
-                    out.append((float(grid[0]), np.hstack(cols), new_run))
-                    new_run = False
+                    out.append((float(grid[0]), np.hstack(cols), self._run_starts))
+                    self._run_starts = False
                     self._next = float(grid[k - 1] + self.dt)
                 if k == n:
                     break
@@ -180,7 +182,7 @@ class Resampler:
                     self._next = float(grid[k])
                     break
                 self._next = restart
-                new_run = True
+                self._run_starts = True
                 self.runs += 1
                 self._trim(self._next)
             if self._next is not None:

@@ -64,8 +64,15 @@ def test_the_driver_sets_the_rates_and_the_vehicle_honours_them(v):
         assert v.run(slow.request((1, 1))) == {"ATTITUDE_QUATERNION": "accepted"}
         time.sleep(0.3)  # the faster stream's last samples are past
         assert _attitude_spacing_s(v, 8) == pytest.approx(0.2, abs=0.03)
-        # and the pose still comes (0.2 s apart is within the interpolation's reach)
-        assert v.link.camera_geometry.locate(time.monotonic() - 0.3)[0] is not None
+        # and the pose still comes between two attitude samples 0.2 s apart (within the interpolation's
+        # reach), asked at a time the samples hold rather than at the clock, which a loaded machine delays
+        att = v.link.camera_geometry.geometry.attitude
+        with v.link.camera_geometry._lock:
+            t_mid = 0.5 * (att._t[-2] + att._t[-1])
+            gap_s = att._t[-1] - att._t[-2]
+        assert gap_s == pytest.approx(0.2, abs=0.05)
+        pose, why = v.link.camera_geometry.locate(t_mid)
+        assert pose is not None, why
     finally:
         v.run(fast.request((1, 1)))
         v.link.rate_requests = fast

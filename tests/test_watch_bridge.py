@@ -337,6 +337,28 @@ def test_pushes_without_gravity_or_in_g_are_refused_and_nothing_is_sent(station,
     assert station.batches("sl2") == []
 
 
+def test_a_gap_found_before_the_samples_after_it_come_still_starts_a_new_run():
+    """The first readings after a pause may be too few to resample (one each); the run they begin
+    comes out on a later call, and must still say it begins a run, or the bridge glues it onto the
+    samples before the pause and its times fall inside the pause (CI saw this once with phyphox)."""
+    r = wb.Resampler(50.0)
+    t = np.arange(0.0, 1.0, 0.01)
+    r.add(wb.Readings("acc", t, acc_true(t)))
+    r.add(wb.Readings("gyro", t, gyro_true(t)))
+    first = r.take()
+    assert first and first[0][2] is True and all(not new for _, _, new in first[1:])
+    r.add(wb.Readings("acc", np.array([2.0]), acc_true(np.array([2.0]))))
+    r.add(wb.Readings("gyro", np.array([2.005]), gyro_true(np.array([2.005]))))
+    during = r.take()
+    assert all(t0 + len(s) / 50.0 <= 1.0 + 1e-9 for t0, s, _ in during)  # nothing invented in the gap
+    t = np.arange(2.01, 3.0, 0.01)
+    r.add(wb.Readings("acc", t, acc_true(t)))
+    r.add(wb.Readings("gyro", t, gyro_true(t)))
+    after = r.take()
+    assert after and after[0][0] >= 2.0 and after[0][2] is True
+    assert r.runs == 2
+
+
 def test_a_stream_without_a_gyroscope_sends_nothing_says_why_and_stays_bounded(caplog):
     r = wb.Resampler(50.0)
     with caplog.at_level(logging.WARNING, logger="aerotag.watch_bridge"):

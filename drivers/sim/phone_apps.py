@@ -47,6 +47,9 @@ class PhyphoxServer:
         self._run_from: float | None = None  # monotonic time the current run began; None = paused
         self._ran_s = 0.0  # experiment time accumulated by earlier runs (pauses do not count)
         self.events: list[dict] = []  # /time: START and PAUSE with experiment and system time
+        # play/pause and the server's answers run on different threads; an answer must not see a
+        # pause half made (the run's time counted twice), as the real app's one UI thread never does
+        self._lock = threading.RLock()
         if started or not live:
             self.control("start")
         twin = self
@@ -59,7 +62,9 @@ class PhyphoxServer:
                     ok = twin.control(parse_qs(u.query).get("cmd", [""])[0])
                     self._send(json.dumps({"result": ok}).encode())
                 elif u.path == "/time":
-                    self._send(json.dumps(twin.events).encode())
+                    with twin._lock:
+                        events = list(twin.events)
+                    self._send(json.dumps(events).encode())
                 elif u.path == "/get":
                     body = twin.faults.pop(0) if twin.faults else json.dumps(
                         twin.get(parse_qs(u.query, keep_blank_values=True))).encode()
@@ -84,15 +89,16 @@ class PhyphoxServer:
 
     def control(self, cmd: str) -> bool:
         """start / stop (phyphox's pause) / clear, as the app's play and pause buttons do."""
-        if cmd == "start" and self._run_from is None:
-            self.events.append({"event": "START", "experimentTime": self.experiment_time(),
-                                "systemTime": self.system_time()})
-            self._run_from = time.monotonic()
-        elif cmd == "stop" and self._run_from is not None:
-            self._ran_s += time.monotonic() - self._run_from
-            self._run_from = None
-            self.events.append({"event": "PAUSE", "experimentTime": self.experiment_time(),
-                                "systemTime": self.system_time()})
+        with self._lock:
+            if cmd == "start" and self._run_from is None:
+                self.events.append({"event": "START", "experimentTime": self.experiment_time(),
+                                    "systemTime": self.system_time()})
+                self._run_from = time.monotonic()
+            elif cmd == "stop" and self._run_from is not None:
+                self._ran_s += time.monotonic() - self._run_from
+                self._run_from = None
+                self.events.append({"event": "PAUSE", "experimentTime": self.experiment_time(),
+                                    "systemTime": self.system_time()})
         return cmd in ("start", "stop", "clear")
 
     def system_time(self) -> float:
@@ -100,10 +106,11 @@ class PhyphoxServer:
         return self.system_t0_s + (time.monotonic() - self._created)
 
     def experiment_time(self) -> float:
-        if not self.live and self.events:
-            return math.inf
-        running = 0.0 if self._run_from is None else time.monotonic() - self._run_from
-        return self._ran_s + running
+        with self._lock:
+            if not self.live and self.events:
+                return math.inf
+            running = 0.0 if self._run_from is None else time.monotonic() - self._run_from
+            return self._ran_s + running
 
     def get(self, query: dict[str, list[str]]) -> dict:
         now = self.experiment_time()
