@@ -149,11 +149,9 @@ class SortTracker:
         embs = [None if d.embedding is None else np.asarray(d.embedding, float) for d in dets]
         cost = cost.copy()
         for r, ti in enumerate(track_idx):
-            feats = list(self.tracks[ti].features)[-10:]
-            if not feats:
+            m = self.tracks[ti].appearance()
+            if m is None:
                 continue
-            m = np.mean(feats, axis=0)
-            m = m / max(float(np.linalg.norm(m)), 1e-9)
             for c, e in enumerate(embs):
                 if e is not None and e.shape == m.shape and 1.0 - float(m @ e) > gate:
                     cost[r, c] = INF_COST
@@ -192,13 +190,9 @@ class SortTracker:
         is that person: the lost track takes over its state and observations and keeps its id, and
         the new id is never reported. `_recover` judges one detection's colours; a person half
         hidden as they reappear can fail it and still pass on the mean of n_init detections."""
-        if self.params.recover_max_app <= 0 or not new.features or not new.boxes:
+        emb = new.appearance(last=None)
+        if self.params.recover_max_app <= 0 or emb is None or not new.boxes:
             return
-        feats = [np.asarray(f, float) for f in new.features]
-        if any(f.shape != feats[0].shape for f in feats):
-            return
-        emb = np.mean(feats, axis=0)
-        emb /= max(float(np.linalg.norm(emb)), 1e-9)
         first_frame, first_box = new.boxes[0]
         lost = self._lost_track_for(np.asarray(first_box, float), emb, first_frame,
                                     exclude=new, started=first_frame)
@@ -227,8 +221,8 @@ class SortTracker:
                 continue
             if started is not None and t.frame_index >= started:
                 continue
-            feats = list(t.features)[-10:]
-            if any(np.shape(f) != emb.shape for f in feats):
+            m = t.appearance()
+            if m is None or m.shape != emb.shape:
                 continue
             last = np.asarray(t.boxes[-1][1], float)
             pred = t.box_xyxy
@@ -238,8 +232,7 @@ class SortTracker:
             limit = p.recover_r0 + p.recover_r1 * (at_frame - t.frame_index)
             if err > limit:
                 continue
-            m = np.mean(feats, axis=0)
-            app = 1.0 - float(m @ emb) / max(float(np.linalg.norm(m)), 1e-9)
+            app = 1.0 - float(m @ emb)
             if app > p.recover_max_app:
                 continue
             cost = app / p.recover_max_app + 0.5 * err / limit

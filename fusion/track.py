@@ -83,6 +83,15 @@ class Track:
         if self.state == "tentative" and self.hits >= self.params.n_init:
             self.state = "confirmed"
 
+    def appearance(self, last: int | None = 10) -> np.ndarray | None:
+        """The unit mean of the track's `last` colour descriptors (all with None), or None when it
+        has none or they differ in length: what the tracker compares a detection's descriptor with."""
+        feats = list(self.features)[-last:] if last else list(self.features)
+        if not feats or any(np.shape(f) != np.shape(feats[0]) for f in feats):
+            return None
+        m = np.mean(np.asarray(feats, float), axis=0)
+        return m / max(float(np.linalg.norm(m)), 1e-9)
+
     def mark_missed(self) -> None:
         if self.state == "tentative" or self.time_since_update > self.params.max_age:
             self.state = "deleted"
