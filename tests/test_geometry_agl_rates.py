@@ -112,8 +112,8 @@ def test_rangefinder_sets_the_ground_plane_over_a_field_below_home(v):
     take_off(v, 6.0)
     v.run(v.link.set_gimbal(-45.0, 0.0))
     time.sleep(0.5)
-    pose = geo.locate(time.monotonic() - 0.2)[0]
-    assert pose is not None and geo.geometry.ground_source == "rangefinder"
+    pose = wait_until(lambda: geo.locate(time.monotonic() - 0.2)[0], "a pose", show=lambda: geo.locate(time.monotonic() - 0.2))
+    assert geo.geometry.ground_source == "rangefinder"
     assert pose.ground_up_m == pytest.approx(-3.0, abs=0.05)
     # a person on the field, seen through the pose: where the truth puts them, not 3/tan(45) m nearer
     from fusion.ground import ground_to_pixel, pixel_to_ground
@@ -127,8 +127,8 @@ def test_rangefinder_sets_the_ground_plane_over_a_field_below_home(v):
     # out of the rangefinder's reach (it now reads 5 m at most): back to home's plane, said so
     v.sim.rangefinder_max_m = 5.0
     time.sleep(0.8)
-    pose = geo.locate(time.monotonic() - 0.2)[0]
-    assert pose is not None and pose.ground_up_m == 0.0 and geo.geometry.ground_source == "home"
+    pose = wait_until(lambda: geo.locate(time.monotonic() - 0.2)[0], "a pose", show=lambda: geo.locate(time.monotonic() - 0.2))
+    assert pose.ground_up_m == 0.0 and geo.geometry.ground_source == "home"
     assert geo.counts.get("range_out", 0) > 0
 
 
