@@ -171,3 +171,29 @@ def test_wrong_tokens_give_no_controls(views):
         assert intents == []
     finally:
         c.close()
+
+
+def test_a_pilot_page_s_buttons_work_from_the_moment_they_arrive(views, monkeypatch):
+    """The browser has a page's buttons before the page is fully built (CI once saw a Land clicked in
+    that moment refused as "not an open pilot page"); here the building is held back a second after
+    the controls exist, and a click then goes through, with control already this page's."""
+    import ui.web
+
+    built = ui.web.Page.__init__
+
+    def slow_init(self, *a, **kw):
+        built(self, *a, **kw)
+        time.sleep(1.0)
+
+    monkeypatch.setattr(ui.web.Page, "__init__", slow_init)
+    pilot_view, _sup, intents = views
+    c = RawViserClient(pilot_view.port)
+    try:
+        _log_in(c, TOKEN)
+        c.click(c.wait_for_label("Hold"))  # not an emergency command: it needs control
+        deadline = time.monotonic() + 10
+        while not intents and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [i.name for i in intents] == ["hold"], intents
+    finally:
+        c.close()

@@ -157,6 +157,7 @@ class WebView:
         self.title = title
         self.scene_period_s = 1.0 / scene_hz if scene_hz > 0 else Page.SCENE_PERIOD_S
         self.pages: dict[int, Page] = {}
+        self._gone: set[int] = set()  # clients that disconnected (viser never reuses an id)
         self._lock = threading.Lock()
         self._state = ViewState()
         self.server = None
@@ -273,6 +274,9 @@ class WebView:
         self.presence.leave(self.role, client.client_id)
         with self._lock:
             page = self.pages.pop(client.client_id, None)
+            self._gone.add(client.client_id)  # a page still being built for it never opens
+        if page is not None:
+            page.closed = True  # its buttons' late callbacks are refused
         log.info("%s page disconnected (client %d)", self.role, client.client_id)
         if page is not None and page.gamepad is not None:
             page.gamepad.close()
@@ -313,14 +317,29 @@ class WebView:
                     asyncio.run_coroutine_threadsafe(conn.close(), self.server.get_event_loop())
 
     def _open_page(self, client, address: str) -> None:
-        page = Page(self, client, address)
+        # The page's buttons work from the moment the browser has them, before the constructor
+        # returns: so a page is open (`submit` asks `page.closed`) from its first line, and the first
+        # pilot page claims free control before it is built, not after.
+        cid = client.client_id
+        claimed = self.role == "pilot" and self.control.holder is None and self.control.claim_if_free(cid, address)
+        try:
+            page = Page(self, client, address)
+        except BaseException:
+            if claimed:
+                self.control.release(cid)
+            raise
         with self._lock:
-            self.pages[client.client_id] = page
+            gone = cid in self._gone  # it disconnected while its page was being built
+            if not gone:
+                self.pages[cid] = page
             state = self._state
-        # control only once the page is open, so whoever holds control has a page to act from
-        if self.role == "pilot" and self.control.holder is None:
-            if self.control.claim_if_free(client.client_id, address):
-                self.audit(logging.INFO, "control: pilot@%s holds control (first pilot page while control was free)", address)
+        if gone:
+            page.closed = True
+            if claimed:
+                self.control.release(cid)
+            return
+        if claimed:
+            self.audit(logging.INFO, "control: pilot@%s holds control (first pilot page while control was free)", address)
         page.render(state, force=True)
 
     # -------------------------------------------------------------- control
@@ -328,7 +347,7 @@ class WebView:
     def submit(self, page: "Page", intent: Intent) -> bool:
         """Publish a pilot page's intent if its page may send it (decided here, never by the page)."""
         who = f"{self.role}@{page.address}"
-        if self.role != "pilot" or page.client.client_id not in self.pages:
+        if self.role != "pilot" or page.closed:
             self.audit(logging.WARNING, "control: REFUSED %s from %s: not an open pilot page", intent.name, who)
             return False
         d = self.control.decide(page.client.client_id, intent.name)
@@ -349,7 +368,7 @@ class WebView:
         return True
 
     def take_control(self, page: "Page") -> None:
-        if self.role != "pilot" or page.client.client_id not in self.pages:
+        if self.role != "pilot" or page.closed:
             return
         if self.control.holds(page.client.client_id):
             return
@@ -399,6 +418,7 @@ class Page:
         self.view = view
         self.client = client
         self.address = address
+        self.closed = False  # set when its browser disconnects (WebView._on_disconnect)
         self.selected: str | None = None
         self._selected_watch: str | None = None
         self._render_lock = threading.Lock()
