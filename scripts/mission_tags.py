@@ -13,7 +13,8 @@ box IoU >= 0.3 with a person at least 30 % visible; tags of tracks matched to no
 Printed per mission: video observations right (a tagged tag with the person's watch, or no tag for a
 person without one; tentative counts as no tag, as on the pilot's page it is a question), tagged tags
 correct of all tagged, tentative tags naming the right watch, the watchless people's observations
-given a watch (tagged), and each person's first correct tag in seconds after they were first in view.
+given a watch (tagged), each person's first correct tag in seconds after they were first in view, and
+the first time their right name was on the page at all (tagged, or tentative with its "?").
 """
 from __future__ import annotations
 
@@ -72,6 +73,7 @@ def score(con: sqlite3.Connection, label: str) -> dict:
     tracks, watch_of, first_seen = truth_of_tracks(con)
     n = right = tagged = tagged_ok = tentative = tentative_ok = bare = bare_given = 0
     first: dict[str, float] = {}
+    named: dict[str, float] = {}  # first time the right name is on the page, tagged or with "?"
     for t, tid, w, state in con.execute(
             "SELECT g.t_s, g.track_id, g.watch_id, g.state FROM tags g JOIN tag_sets s ON s.id = g.set_id "
             "WHERE s.method = ? ORDER BY g.t_s", (label,)):
@@ -84,6 +86,8 @@ def score(con: sqlite3.Connection, label: str) -> dict:
             continue
         want = watch_of[person]
         got = w if state == "tagged" else None
+        if want is not None and w == want and state in ("tagged", "tentative") and person not in named:
+            named[person] = round(t - first_seen[person], 1)
         n += 1
         right += got == want
         if state == "tentative":
@@ -100,7 +104,8 @@ def score(con: sqlite3.Connection, label: str) -> dict:
     return {"observations": n, "right_pct": round(100 * right / max(n, 1), 1), "tagged_correct": tagged_ok,
             "tagged": tagged, "tentative_correct": tentative_ok, "tentative": tentative,
             "watchless_given_pct": round(100 * bare_given / max(bare, 1), 1),
-            "first_correct_after_sight_s": dict(sorted(first.items()))}
+            "first_correct_after_sight_s": dict(sorted(first.items())),
+            "first_named_after_sight_s": dict(sorted(named.items()))}
 
 
 def main(argv: list[str] | None = None) -> int:
