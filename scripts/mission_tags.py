@@ -14,7 +14,8 @@ Printed per mission: video observations right (a tagged tag with the person's wa
 person without one; tentative counts as no tag, as on the pilot's page it is a question), tagged tags
 correct of all tagged, tentative tags naming the right watch, the watchless people's observations
 given a watch (tagged), each person's first correct tag in seconds after they were first in view, and
-the first time their right name was on the page at all (tagged, or tentative with its "?").
+the first time their right name was on the page at all (tagged, or tentative with its "?"), and the
+reliability of the published confidence: per confidence bin, [right, shown] of the tags that showed a watch.
 """
 from __future__ import annotations
 
@@ -37,6 +38,8 @@ from fusion.detect import box_iou  # noqa: E402 (after the path)
 MIN_IOU = 0.3
 MIN_VISIBLE = 0.3
 NEAREST_S = 0.6
+# confidence bins of the reliability table: the shown watch's tags by the confidence published
+CONFIDENCE_BINS = (0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)
 
 
 def mission_folder(path: Path) -> Path:
@@ -74,9 +77,11 @@ def score(con: sqlite3.Connection, label: str) -> dict:
     n = right = tagged = tagged_ok = tentative = tentative_ok = bare = bare_given = 0
     first: dict[str, float] = {}
     named: dict[str, float] = {}  # first time the right name is on the page, tagged or with "?"
-    for t, tid, w, state in con.execute(
-            "SELECT g.t_s, g.track_id, g.watch_id, g.state FROM tags g JOIN tag_sets s ON s.id = g.set_id "
-            "WHERE s.method = ? ORDER BY g.t_s", (label,)):
+    shown = collections.Counter()
+    shown_ok = collections.Counter()
+    for t, tid, w, state, conf in con.execute(
+            "SELECT g.t_s, g.track_id, g.watch_id, g.state, g.confidence FROM tags g JOIN tag_sets s "
+            "ON s.id = g.set_id WHERE s.method = ? ORDER BY g.t_s", (label,)):
         if tid not in tracks:
             continue
         ts, who = tracks[tid]
@@ -86,6 +91,10 @@ def score(con: sqlite3.Connection, label: str) -> dict:
             continue
         want = watch_of[person]
         got = w if state == "tagged" else None
+        if w is not None and conf is not None:
+            b = min(int(np.searchsorted(CONFIDENCE_BINS, conf, side="right")) - 1, len(CONFIDENCE_BINS) - 2)
+            shown[b] += 1
+            shown_ok[b] += w == want
         if want is not None and w == want and state in ("tagged", "tentative") and person not in named:
             named[person] = round(t - first_seen[person], 1)
         n += 1
@@ -105,7 +114,9 @@ def score(con: sqlite3.Connection, label: str) -> dict:
             "tagged": tagged, "tentative_correct": tentative_ok, "tentative": tentative,
             "watchless_given_pct": round(100 * bare_given / max(bare, 1), 1),
             "first_correct_after_sight_s": dict(sorted(first.items())),
-            "first_named_after_sight_s": dict(sorted(named.items()))}
+            "first_named_after_sight_s": dict(sorted(named.items())),
+            "reliability": {f"{CONFIDENCE_BINS[b]:g}-{CONFIDENCE_BINS[b + 1]:g}": [shown_ok[b], shown[b]]
+                            for b in sorted(shown)}}
 
 
 def main(argv: list[str] | None = None) -> int:
