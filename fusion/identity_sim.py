@@ -231,9 +231,14 @@ def simulate(s: SimSetting, seed: int) -> SimRun:
 
 # ---------------------------------------------------------------- running and scoring
 
-def run_matcher(method: str, events: list, **options) -> list[tuple[float, str, str | None, float]]:
-    """Feed an observation stream to a matcher; one (t, track, watch, confidence) per video obs."""
-    return [(step.t_s, o.track_id, tags[o.track_id].watch_id, tags[o.track_id].confidence)
+def run_matcher(method: str, events: list, *, tagged_only: bool = False,
+                **options) -> list[tuple[float, str, str | None, float]]:
+    """Feed an observation stream to a matcher; one (t, track, watch, confidence) per video obs.
+    The watch is the tag's, tentative ones included (the page shows them with a "?"); with
+    `tagged_only` a tentative tag counts as no watch, as `gcs bench demo` counts tags."""
+    return [(step.t_s, o.track_id,
+             tags[o.track_id].watch_id if not tagged_only or tags[o.track_id].state == "tagged" else None,
+             tags[o.track_id].confidence)
             for step, tags in feed(make_matcher(method, **options), events) for o in step.obs]
 
 

@@ -65,6 +65,24 @@ def test_aerotag_leaves_a_person_without_watch_unknown_and_finds_the_others():
     assert score(run, tags).mota > 0.85
 
 
+def test_tags_counted_tagged_only_leave_the_tentative_ones_without_a_watch():
+    """`gcs eval fusion-pets --count tagged`: a tentative tag (the page's "name?") counts as no watch,
+    a tagged one as its watch; the same run, the same confidences."""
+    from fusion.identity import make_matcher
+    from fusion.steps import feed
+
+    run = simulate(SimSetting(n_persons=4, noise=0.2, duration_s=90), seed=3)
+    states = [tags[o.track_id].state for step, tags in feed(make_matcher("aerotag"), run.events) for o in step.obs]
+    shown = run_matcher("aerotag", run.events)
+    tagged = run_matcher("aerotag", run.events, tagged_only=True)
+    assert "tentative" in states and "tagged" in states  # both kinds occur in this run
+    assert len(shown) == len(tagged) == len(states)
+    for (t, tr, w, c), (t2, tr2, w2, c2), st in zip(shown, tagged, states):
+        assert (t, tr, c) == (t2, tr2, c2)
+        assert w2 == (w if st == "tagged" else None)
+    assert sum(w is not None for _, _, w, _ in tagged) < sum(w is not None for _, _, w, _ in shown)
+
+
 def test_aerotag_estimates_each_watch_clock_offset():
     s = SimSetting(n_persons=4, noise=0.0, duration_s=120, clock_offset_s=1.5, drift_ppm=0)
     run = simulate(s, seed=5)

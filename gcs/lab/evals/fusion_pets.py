@@ -46,6 +46,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "speed: walk/stand by speed with the scenario's posture_error")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
+    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
+                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
+                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
+                        "demo counts)")
 
 
 def own_tracks_path(sc: dict) -> Path:
@@ -96,6 +100,10 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
                    help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
+    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
+                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
+                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
+                        "demo counts)")
 
 
 def load_inputs(command: str, args: argparse.Namespace):
@@ -401,7 +409,8 @@ def run(args: argparse.Namespace) -> int:
             vpost = pets_postures.held_out_video_postures(tracks, kp, float(sc["video"]["fps"]), gt, models)
     print(f"postures: video {args.video_postures}"
           + (f" ({args.video_model} video model)" if args.video_postures == "models" else "")
-          + f", watch {args.watch_postures}")
+          + f", watch {args.watch_postures}; tags counted: {args.count}"
+          + (" (a tentative tag is no watch)" if args.count == "tagged" else " (tentative ones as the watch they name)"))
     header = ["% of video observations right (in brackets: % of the watchless people's observations "
               "given a watch)", f"{'seed':>4s} {'watches':>7s} " + " ".join(f"{m:>17s}" for m in methods)]
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -421,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
             print("\n".join(header))
         cells = []
         for m in methods:
-            tags = run_matcher(m, events)
+            tags = run_matcher(m, events, tagged_only=args.count == "tagged")
             ok = sum(w == (person_watch.get(truth[(t, tr)]) if truth[(t, tr)] is not None else None)
                      for t, tr, w, _ in tags)
             # people in view who wear no watch: the share of their observations given one anyway
