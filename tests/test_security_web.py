@@ -197,3 +197,30 @@ def test_a_pilot_page_s_buttons_work_from_the_moment_they_arrive(views, monkeypa
         assert [i.name for i in intents] == ["hold"], intents
     finally:
         c.close()
+
+
+def test_a_page_whose_browser_leaves_while_it_is_built_never_opens_nor_keeps_control(views, monkeypatch):
+    import ui.web
+
+    built = ui.web.Page.__init__
+    made = []
+
+    def slow_init(self, *a, **kw):
+        built(self, *a, **kw)
+        made.append(self)
+        time.sleep(1.0)
+
+    monkeypatch.setattr(ui.web.Page, "__init__", slow_init)
+    pilot_view, _sup, intents = views
+    c = RawViserClient(pilot_view.port)
+    _log_in(c, TOKEN)
+    c.wait_for_label("Hold")  # the page is being built ...
+    c.close()  # ... and its browser goes
+    deadline = time.monotonic() + 10
+    while not (made and made[0].closed) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.2)  # the building has ended
+    assert made and made[0].closed
+    assert pilot_view.pages == {} and pilot_view.control.holder is None
+    made[0].controls.send("hold")  # a late callback of the gone page
+    assert intents == []

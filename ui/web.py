@@ -276,16 +276,20 @@ class WebView:
             page = self.pages.pop(client.client_id, None)
             self._gone.add(client.client_id)  # a page still being built for it never opens
         if page is not None:
-            page.closed = True  # its buttons' late callbacks are refused
+            self._close_page(page)
         log.info("%s page disconnected (client %d)", self.role, client.client_id)
-        if page is not None and page.gamepad is not None:
-            page.gamepad.close()
-        if page is not None and page.video_line is not None:
-            page.video_line.close()
         if self.role == "pilot" and self.control.release(client.client_id):
             self.audit(logging.WARNING, "control: %s disconnected; control is free (not passed on to an open page: "
                           "the next pilot page to connect, or one that presses Take control, gets it)",
                           f"pilot@{page.address}" if page else f"client {client.client_id}")
+
+    @staticmethod
+    def _close_page(page: "Page") -> None:
+        page.closed = True  # its buttons' late callbacks are refused
+        if page.gamepad is not None:
+            page.gamepad.close()
+        if page.video_line is not None:
+            page.video_line.close()
 
     def _ask_token(self, client, address: str) -> None:
         modal = client.gui.add_modal("AeroTag: token required")
@@ -334,7 +338,7 @@ class WebView:
                 self.pages[cid] = page
             state = self._state
         if gone:
-            page.closed = True
+            self._close_page(page)
             if claimed:
                 self.control.release(cid)
             return
