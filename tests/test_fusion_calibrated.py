@@ -126,3 +126,7 @@ def test_the_e2e_eval_feeds_the_fuser_what_the_posture_models_say():
     tags = fuse_feed(feed, "calibrated")
     assert len(tags) == len(video)  # one step per emission: a track coasting through two gets two tags
     assert 0.0 <= score_tags(tags, assign_at, person_watch) <= 1.0
+    # --count tagged: the same tags, the tentative ones without their watch
+    tagged = fuse_feed(feed, "calibrated", tagged_only=True)
+    assert [(t, tr, c) for t, tr, _, c in tagged] == [(t, tr, c) for t, tr, _, c in tags]
+    assert all(w2 is None or w2 == w for (_, _, w, _), (_, _, w2, _) in zip(tags, tagged))

@@ -98,3 +98,26 @@ def test_perception_is_deterministic_and_checks_its_options(crossing):
     with pytest.raises(ValueError, match="p_detect"):
         SimPerception(p_detect=1.5)
     assert iou((0, 0, 2, 2), (1, 1, 3, 3)) == pytest.approx(1 / 7)
+
+
+def test_the_same_seed_gives_the_same_tracks_in_any_process():
+    """The crowd's crossings draw from the perception's rng pair by pair; in a set's order (which
+    follows the process's string hashing) the same world seed gave other id switches in another
+    process, so `gcs eval fusion-e2e` moved by ±2 points from run to run."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = ("import numpy as np\n"
+            "from drivers.sim.scenario import load_scenario\nfrom drivers.sim.world import World\n"
+            "w = World(load_scenario('crowd')); p = w.perception(); out = []\n"
+            "for t in np.arange(0.0, 12.0, 0.1):\n"
+            "    t = round(float(t), 6); p.update(w.truth(camera=w.camera_pose(t), t_s=t))\n"
+            "    out.append(sorted(p.last_assignment.items(), key=lambda kv: kv[0]))\n"
+            "import hashlib; print(p.id_switches, hashlib.sha256(repr(out).encode()).hexdigest())\n")
+    runs = {subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "PYTHONPATH": str(root), "PYTHONHASHSEED": str(s)}).stdout.strip()
+            for s in (1, 2, 3)}
+    assert len(runs) == 1 and "" not in runs, runs

@@ -168,7 +168,9 @@ class SimPerception:
                 tr.since += 1
                 tr.streak = 0
         # crossings: once per overlap episode, the two tracks may swap who they follow
-        people = [s for s in seen if not s.startswith("ghost:")]
+        # in a fixed order: each overlapping pair draws from the rng, so a set's order (which varies
+        # with the process's string hashing) would make the same seed give other switches
+        people = sorted(s for s in seen if not s.startswith("ghost:"))
         now = set()
         for i, a in enumerate(people):
             for b in people[i + 1:]:

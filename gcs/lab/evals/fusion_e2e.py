@@ -29,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="posture error rate per side when no posture models are installed")
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--max-s", type=float, default=None, help="only the first S seconds of each scenario")
+    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
+                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
+                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
+                        "demo counts)")
     p.add_argument("--postures", choices=["models", "noisy"], default=None,
                    help="models: the posture models on skeletons and IMU (default when installed); "
                         "noisy: true postures with --posture-error errors")
@@ -83,27 +87,44 @@ def model_chain_stream(name: str, *, fps: float, period: float, max_s: float | N
     return feed, assign_at, person_watch
 
 
-def fuse_feed(feed, method: str) -> list[tuple[float, str, str | None, float]]:
+def fuse_feed(feed, method: str, *, tagged_only: bool = False) -> list[tuple[float, str, str | None, float]]:
     """Replay a model_chain_stream feed through the live FusionEngine (its posture estimates carry the
-    ground positions and watch motion): (t, track, watch, conf) per tag."""
+    ground positions and watch motion): (t, track, watch, conf) per tag; with `tagged_only` a
+    tentative tag's watch is None (as `gcs bench demo` counts)."""
     from fusion.identity_engine import FusionEngine
+
+    def row(g):
+        return g.t_s, g.track_id, g.watch_id if not tagged_only or g.state == "tagged" else None, g.confidence
 
     fuser = FusionEngine(method)
     tags = []
     for item in feed:
         if item[0] == "posture":
-            tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.add_posture(item[1])]
-    tags += [(g.t_s, g.track_id, g.watch_id, g.confidence) for g in fuser.flush()]
+            tags += [row(g) for g in fuser.add_posture(item[1])]
+    tags += [row(g) for g in fuser.flush()]
     return tags
 
 
 def score_tags(tags, assign_at, person_watch) -> float:
     """Share of tags right: the watch of the person the track follows, None for a ghost or the watchless."""
-    ok = 0
+    return _scores(tags, lambda t, tr: assign_at.get(round(t, 6), {}).get(tr), person_watch)[0]
+
+
+def _scores(tags, person_of, person_watch) -> tuple[float, float]:
+    """(share of tags right, share of the watchless people's tags naming a watch; NaN without any)."""
+    ok = bare = given = 0
     for t, tr, w, _ in tags:
-        person = assign_at.get(round(t, 6), {}).get(tr)
-        ok += w == (person_watch.get(person) if person is not None else None)
-    return ok / max(len(tags), 1)
+        person = person_of(t, tr)
+        want = person_watch.get(person) if person is not None else None
+        ok += w == want
+        if person is not None and want is None:
+            bare += 1
+            given += w is not None
+    return ok / max(len(tags), 1), given / bare if bare else float("nan")
+
+
+def _cell(right: float, given: float) -> str:
+    return f"{100 * right:8.2f}% ({100 * given:4.1f})"
 
 
 def scenario_stream(name: str, *, fps: float, period: float, posture_error: float, seed: int,
@@ -189,7 +210,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print("postures: " + ("the posture models on the simulated skeletons and IMU, through the station's "
                           "PostureEngine and FusionEngine" if mode == "models" else
-                          f"true postures with {args.posture_error:.0%} errors per side"))
+                          f"true postures with {args.posture_error:.0%} errors per side")
+          + f"; tags counted: {args.count}; % of tags right (in brackets: % of the watchless people's tags "
+            "naming a watch)")
+    tagged_only = args.count == "tagged"
     if mode == "models":
         print(f"{'scenario':14s} {'tracks':>6s} " + " ".join(f"{m:>17s}" for m in methods))
         for name in names:
@@ -201,7 +225,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{name:14s} could not run: {type(e).__name__}: {e}")
                 continue
             n_tracks = len({tr for a in assign_at.values() for tr in a})
-            cells = [f"{100 * score_tags(fuse_feed(feed, m), assign_at, person_watch):16.2f}%" for m in methods]
+            cells = [_cell(*_scores(fuse_feed(feed, m, tagged_only=tagged_only),
+                                    lambda t, tr: assign_at.get(round(t, 6), {}).get(tr), person_watch))
+                     for m in methods]
             print(f"{name:14s} {n_tracks:6d} " + " ".join(cells) + f"   ({time.perf_counter() - t0:.0f} s)",
                   flush=True)
         return 0
@@ -218,10 +244,8 @@ def run(args: argparse.Namespace) -> int:
         cells = []
         n_tracks = len({tr for _, tr in truth})
         for m in methods:
-            tags = run_matcher(m, events)
-            ok = sum(w == (person_watch.get(truth[(t, tr)]) if truth[(t, tr)] is not None else None)
-                     for t, tr, w, _ in tags)
-            cells.append(f"{100 * ok / max(len(tags), 1):16.2f}%")
+            tags = run_matcher(m, events, tagged_only=tagged_only)
+            cells.append(_cell(*_scores(tags, lambda t, tr: truth[(t, tr)], person_watch)))
         print(f"{name:14s} {n_tracks:6d} {switches:8d} " + " ".join(cells)
               + f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
     return 0
