@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from gcs.lab.evals import add_count_argument, tag_shares
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenarios", default="", help="comma-separated scenario names (default: all)")
@@ -29,10 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="posture error rate per side when no posture models are installed")
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--max-s", type=float, default=None, help="only the first S seconds of each scenario")
-    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
-                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
-                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
-                        "demo counts)")
+    add_count_argument(p)
     p.add_argument("--postures", choices=["models", "noisy"], default=None,
                    help="models: the posture models on skeletons and IMU (default when installed); "
                         "noisy: true postures with --posture-error errors")
@@ -107,20 +106,7 @@ def fuse_feed(feed, method: str, *, tagged_only: bool = False) -> list[tuple[flo
 
 def score_tags(tags, assign_at, person_watch) -> float:
     """Share of tags right: the watch of the person the track follows, None for a ghost or the watchless."""
-    return _scores(tags, lambda t, tr: assign_at.get(round(t, 6), {}).get(tr), person_watch)[0]
-
-
-def _scores(tags, person_of, person_watch) -> tuple[float, float]:
-    """(share of tags right, share of the watchless people's tags naming a watch; NaN without any)."""
-    ok = bare = given = 0
-    for t, tr, w, _ in tags:
-        person = person_of(t, tr)
-        want = person_watch.get(person) if person is not None else None
-        ok += w == want
-        if person is not None and want is None:
-            bare += 1
-            given += w is not None
-    return ok / max(len(tags), 1), given / bare if bare else float("nan")
+    return tag_shares(tags, lambda t, tr: assign_at.get(round(t, 6), {}).get(tr), person_watch)[0]
 
 
 def _cell(right: float, given: float) -> str:
@@ -225,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{name:14s} could not run: {type(e).__name__}: {e}")
                 continue
             n_tracks = len({tr for a in assign_at.values() for tr in a})
-            cells = [_cell(*_scores(fuse_feed(feed, m, tagged_only=tagged_only),
+            cells = [_cell(*tag_shares(fuse_feed(feed, m, tagged_only=tagged_only),
                                     lambda t, tr: assign_at.get(round(t, 6), {}).get(tr), person_watch))
                      for m in methods]
             print(f"{name:14s} {n_tracks:6d} " + " ".join(cells) + f"   ({time.perf_counter() - t0:.0f} s)",
@@ -245,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
         n_tracks = len({tr for _, tr in truth})
         for m in methods:
             tags = run_matcher(m, events, tagged_only=tagged_only)
-            cells.append(_cell(*_scores(tags, lambda t, tr: truth[(t, tr)], person_watch)))
+            cells.append(_cell(*tag_shares(tags, lambda t, tr: truth[(t, tr)], person_watch)))
         print(f"{name:14s} {n_tracks:6d} {switches:8d} " + " ".join(cells)
               + f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
     return 0

@@ -27,6 +27,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+from gcs.lab.evals import add_count_argument, tag_shares
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="pets09", help="scenario name under missions/scenarios/")
@@ -46,10 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "speed: walk/stand by speed with the scenario's posture_error")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
-    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
-                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
-                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
-                        "demo counts)")
+    add_count_argument(p)
 
 
 def own_tracks_path(sc: dict) -> Path:
@@ -100,10 +99,6 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
                    help="MOTChallenge tracks of vtest.avi (default: the cache `gcs eval fusion-pets` fills)")
     p.add_argument("--compass-offset-deg", type=float, default=None,
                    help="each watch's compass off the direction of travel by U(-x, x) (180: a wrist)")
-    p.add_argument("--count", choices=("shown", "tagged"), default="shown",
-                   help="shown: a tentative tag counts as the watch it names (the page shows it with a "
-                        "'?'); tagged: only tagged tags count, a tentative one is no watch (as gcs bench "
-                        "demo counts)")
 
 
 def load_inputs(command: str, args: argparse.Namespace):
@@ -431,11 +426,8 @@ def run(args: argparse.Namespace) -> int:
         cells = []
         for m in methods:
             tags = run_matcher(m, events, tagged_only=args.count == "tagged")
-            ok = sum(w == (person_watch.get(truth[(t, tr)]) if truth[(t, tr)] is not None else None)
-                     for t, tr, w, _ in tags)
-            # people in view who wear no watch: the share of their observations given one anyway
-            bare = [w for t, tr, w, _ in tags if truth[(t, tr)] is not None and person_watch.get(truth[(t, tr)]) is None]
-            given = 100 * sum(w is not None for w in bare) / len(bare) if bare else math.nan
-            cells.append(f"{100 * ok / max(len(tags), 1):8.2f}% ({given:4.1f})")
+            # and people in view who wear no watch: the share of their observations given one anyway
+            right, given = tag_shares(tags, lambda t, tr: truth[(t, tr)], person_watch)
+            cells.append(f"{100 * right:8.2f}% ({100 * given:4.1f})")
         print(f"{seed:4d} {sum(w is not None for w in person_watch.values()):7d} " + " ".join(cells), flush=True)
     return 0
