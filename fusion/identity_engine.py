@@ -7,6 +7,10 @@ tags out.
 - the video estimates of one emission make one step (fusion.steps), fused at the emission's step time
   (the newest frame on the station clock, the clock the watches' arrival times are on), each with its
   track's ground position;
+- a video estimate whose track has no frame newer than its last estimate's is left out: the posture
+  engine keeps a track that lost its person for `track_timeout_s`, re-emitting its last window, which
+  adds no evidence and would keep the track "present" next to the new track that took over its person
+  (so the successor could not inherit its evidence and tag);
 - `tags` keeps the latest tag of every track; tags of tracks not seen for `tag_ttl_s` are dropped.
 
 The live fusion stage (`feed`, batch by batch) and a mission's re-run (gcs/recording/replay.py:
@@ -38,6 +42,7 @@ class FusionEngine:
         self.tag_ttl_s = float(tag_ttl_s)
         self.tags: dict[str, Tag] = {}
         self._steps = StepGrouper()
+        self._frame_t: dict[str, float] = {}  # track -> the newest frame time its estimates had
         self.errors = 0  # estimates and steps refused (bad posture or probabilities)
 
     @classmethod
@@ -60,11 +65,24 @@ class FusionEngine:
         last = self._steps.last_key
         if last is not None and key < last:
             return []  # older than a step already fused: the matcher is causal, so drop it
+        if not self._fresh(est):
+            return []
         try:
             done = self._steps.add(VideoObs(t, est.subject_id, est.posture, est.probs, est.en_m), key)
         except ValueError:
             return []  # the same track twice in one emission: the first one counts
         return self._fuse(done)
+
+    def _fresh(self, est: PostureEstimate) -> bool:
+        """Whether a video estimate comes from a frame newer than its track's last estimate's."""
+        last = self._frame_t.get(est.subject_id)
+        if last is not None and est.t_s <= last:
+            return False
+        self._frame_t[est.subject_id] = est.t_s
+        if len(self._frame_t) > 4096:  # forget tracks gone for a minute
+            newest = max(self._frame_t.values())
+            self._frame_t = {k: v for k, v in self._frame_t.items() if v >= newest - 60.0}
+        return True
 
     def flush(self) -> list[Tag]:
         """Fuse the open video step (the emission is complete) and return its tags."""

@@ -19,6 +19,15 @@
   3b. (`adopt_on_confirm`) a track confirmed in this frame that starts where a lost confirmed
      track's person would be (step 3's gates, on the new track's first box and the mean of its
      descriptors) is merged into the lost track, which keeps its id: the new id is never reported;
+  3c. (`reid_max_app` > 0, with adoption) a track confirmed in this frame that no lost track
+     explains may be a person who came back after their track was deleted (out of view, or missed
+     by the detector for longer than `max_age`): the confirmed tracks deleted in the last
+     `reid_max_frames` frames are kept as a gallery of (id, mean colour descriptor); the new track
+     takes the id of the entry whose descriptor is closest to the mean of its own, when that is
+     closer than `reid_max_app`, closer by `reid_margin` than any other entry (entries within
+     `reid_same_app` of each other are one person: the newest of their ids) and than every track alive now (a colour someone in view also
+     wears proves nothing). Its new id is never reported;
+     the identity the station built for the old id carries on;
   4. report confirmed tracks that were seen in this frame (or at most `report_lost` frames ago, at
      their predicted box), with the Kalman estimate or (`report_box="detection"`) the matched
      detection's own box — optionally (`report_size` = N > 1) re-sized to the median width and
@@ -79,6 +88,10 @@ class SortParams:
     recover_r1: float = 0.1
     match_max_app: float = 0.0  # > 0: colour gate on the IoU rounds (steps 2 and 2b)
     adopt_on_confirm: bool = False  # with recover_max_app > 0: step 3b
+    reid_max_app: float = 0.0  # > 0 (with adopt_on_confirm): step 3c's gallery of deleted tracks
+    reid_max_frames: int = 600
+    reid_margin: float = 0.05
+    reid_same_app: float = 0.05  # gallery entries this alike are one person (step 3c)
 
 
 class SortTracker:
@@ -95,6 +108,7 @@ class SortTracker:
         self.frame_index = 0
         self.id_prefix = id_prefix
         self._next_id = 1
+        self._gallery: list[tuple[int, np.ndarray, int]] = []  # (id, mean descriptor, last frame)
 
     @classmethod
     def default_params(cls) -> SortParams:
@@ -130,8 +144,45 @@ class SortTracker:
                 self._adopt(t)
         for di in unmatched_dets:
             self._start(dets[di])
+        if p.reid_max_app > 0:
+            self._remember_deleted()
         self.tracks = [t for t in self.tracks if not t.is_deleted]
         return self.snapshots()
+
+    def _remember_deleted(self) -> None:
+        """Step 3c's gallery: confirmed tracks that died of age (not adopted ones), the oldest forgotten."""
+        p = self.params
+        for t in self.tracks:
+            if t.is_deleted and t.hits >= p.n_init and t.time_since_update > p.max_age:
+                m = t.appearance(last=None)
+                if m is not None:
+                    self._gallery.append((t.track_id, m, t.frame_index))
+        self._gallery = [g for g in self._gallery if self.frame_index - g[2] <= p.reid_max_frames]
+
+    def _reidentify(self, new: Track, emb: np.ndarray) -> bool:
+        """Step 3c: give `new` the id of the deleted track its colours single out; True if it did.
+        Entries that look alike (within `reid_same_app` of each other) are taken for one person, who
+        gets the newest of their ids; any other entry, or a live track, within `reid_margin` of the
+        best is a rival and nobody is chosen."""
+        p = self.params
+        first_frame = new.boxes[0][0]
+        cands = sorted((1.0 - float(m @ emb), k) for k, (_, m, last) in enumerate(self._gallery)
+                       if m.shape == emb.shape and last < first_frame)
+        if not cands or cands[0][0] > p.reid_max_app:
+            return False
+        best, k = cands[0]
+        mb = self._gallery[k][1]
+        same = [j for d, j in cands if d <= p.reid_max_app and 1.0 - float(self._gallery[j][1] @ mb) <= p.reid_same_app]
+        rivals = [d for d, j in cands if j not in same]
+        for t in self.tracks:
+            m = None if t is new or t.is_deleted or not t.is_confirmed else t.appearance(last=None)
+            if m is not None and m.shape == emb.shape:
+                rivals.append(1.0 - float(m @ emb))
+        if rivals and min(rivals) < best + p.reid_margin:
+            return False
+        k = max(same, key=lambda j: self._gallery[j][2])
+        new.track_id = self._gallery.pop(k)[0]
+        return True
 
     def associate(self, dets: Sequence[Detection]
                   ) -> tuple[list[tuple[int, int]], list[int], list[int]]:
@@ -197,6 +248,8 @@ class SortTracker:
         lost = self._lost_track_for(np.asarray(first_box, float), emb, first_frame,
                                     exclude=new, started=first_frame)
         if lost is None:
+            if self.params.reid_max_app > 0:
+                self._reidentify(new, emb)
             return
         lost.mean, lost.cov, lost.score = new.mean, new.cov, new.score
         lost.hits += new.hits

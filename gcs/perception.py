@@ -27,11 +27,13 @@ from fusion.types import CameraPose, Detection, TrackSnapshot
 
 # The station's tracker settings over SortParams' textbook defaults; chosen on PETS09-S2L1 frames
 # 1-397; the colour gate, adoption and the recovery radius at gap 0 (one box height: at ~1-3 fps a
-# walker moves most of one between frames) also on a recorded run of the demo world (docs/perception.md).
+# walker moves most of one between frames) also on a recorded run of the demo world (docs/perception.md);
+# the gallery of deleted tracks (fusion/sort.py step 3c) on a recorded demo run and PETS09-S2L1, where it
+# must not fire among look-alikes (docs/perception.md, "Ids in the demo").
 TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "low_iou_threshold": 0.3,
                                     "recover_max_app": 0.12, "recover_r0": 1.0, "report_box": "detection",
                                     "report_lost": 1, "report_size": 7, "match_max_app": 0.2,
-                                    "adopt_on_confirm": True}
+                                    "adopt_on_confirm": True, "reid_max_app": 0.1, "reid_margin": 0.1}
 
 
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes

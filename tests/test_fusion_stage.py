@@ -101,3 +101,38 @@ def test_stage_survives_a_bad_estimate():
     station = asyncio.run(go())
     assert station.ctx.fusion.errors == 1
     assert "v1" in station.state.tags
+
+
+def test_a_track_that_takes_over_a_lost_track_s_person_keeps_the_tag_while_the_old_one_lingers():
+    # The posture engine re-emits a lost track's last window for up to a second (same frame time,
+    # later steps). Those copies say nothing new: the engine leaves them out, so the track that took
+    # over the person in the meantime succeeds the lost one and keeps its tag from its first step.
+    run = simulate(SimSetting(n_persons=3, noise=0.05, duration_s=80, soft=True), seed=5)
+    steps = sorted({e.t_s for e in run.events if isinstance(e, VideoObs)})
+    emission = {t: k + 1 for k, t in enumerate(steps)}
+    handover = next(t for t in steps if t >= 60.0)
+    victim = next(e.track_id for e in run.events if isinstance(e, VideoObs))
+    eng = FusionEngine("aerotag")
+    last, stale, first_tag, old_tag = None, 0, None, None
+    for e in run.events:
+        if isinstance(e, WatchObs):
+            eng.add_posture(PostureEstimate(e.t_s, "watch", e.watch_id, e.posture, e.probs))
+            continue
+        k = emission[e.t_s]
+        if e.track_id == victim and e.t_s >= handover:
+            if stale < 2:  # the old track's last window, again, in the next two emissions
+                stale += 1
+                eng.add_posture(PostureEstimate(last.t_s, "video", victim, last.posture, last.probs,
+                                                en_m=last.en_m, t_step_s=e.t_s, emission=k))
+            e = VideoObs(e.t_s, victim + "-b", e.posture, e.probs, e.en_m)
+        elif e.track_id == victim:
+            last = e
+        for tag in eng.add_posture(PostureEstimate(e.t_s, "video", e.track_id, e.posture, e.probs,
+                                                   en_m=e.en_m, t_step_s=e.t_s, emission=k)):
+            if tag.track_id == victim + "-b" and first_tag is None:
+                first_tag = tag
+            if tag.track_id == victim and e.t_s < handover:
+                old_tag = tag
+    want = run.person_watch[run.truth_person[(last.t_s, victim)]]
+    assert old_tag.watch_id == want and old_tag.state == "tagged"
+    assert first_tag is not None and first_tag.watch_id == want and first_tag.state == "tagged"

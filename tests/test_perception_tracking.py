@@ -249,3 +249,59 @@ def test_a_person_half_hidden_as_they_reappear_keeps_their_id_once_their_new_tra
         ids |= {s.track_id for s in tr.update([det(100 + 4 * k + 40, 200, emb)])}
     assert ids == ({"1"} if adopt else {"2"})
     assert len(tr.tracks) == (1 if adopt else 2)
+
+
+BLUE = np.eye(8)[5]
+RED2 = (RED + 0.426 * np.eye(8)[7]) / np.linalg.norm(RED + 0.426 * np.eye(8)[7])  # 0.08 from RED
+
+
+def _away_and_back(tr, back_emb, *, away=10, others=(), gone=()):
+    """Red walks for 5 frames and leaves for `away` frames (its track dies of age), while the
+    `others` (colours) stand still and the `gone` (colours) are seen for 3 frames and leave; then
+    someone wearing `back_emb` enters on the far side. Returns the ids reported for the newcomer."""
+    for k in range(5):
+        tr.update([det(100 + 4 * k, 200, RED)] + [det(300 + 60 * i, 200, c) for i, c in enumerate(others)]
+                  + ([det(600 + 60 * i, 300, c) for i, c in enumerate(gone)] if k < 3 else []))
+    for _ in range(away):
+        tr.update([det(300 + 60 * i, 200, c) for i, c in enumerate(others)])
+    ids = set()
+    for k in range(4):
+        snaps = tr.update([det(700 - 4 * k, 100, back_emb)] + [det(300 + 60 * i, 200, c) for i, c in enumerate(others)])
+        ids |= {s.track_id for s in snaps if s.box_xyxy[1] < 150}
+    return ids
+
+
+def _reid_tracker(**kw):
+    return make_tracker("sort", n_init=2, max_age=3, recover_max_app=0.12, adopt_on_confirm=True, **kw)
+
+
+@pytest.mark.parametrize("reid", [0.0, 0.1])
+def test_a_person_back_in_view_after_their_track_died_gets_their_old_id_back(reid):
+    tr = _reid_tracker(reid_max_app=reid, reid_margin=0.1)
+    ids = _away_and_back(tr, RED, others=(GREEN,))
+    assert ids == ({"1"} if reid else {"3"})  # green is 2: with re-identification red is 1 again
+
+
+def test_a_stranger_coming_in_gets_a_new_id_and_an_old_id_is_not_given_twice():
+    tr = _reid_tracker(reid_max_app=0.1, reid_margin=0.1)
+    assert _away_and_back(tr, BLUE, others=(GREEN,)) == {"3"}
+    tr = _reid_tracker(reid_max_app=0.1, reid_margin=0.1)
+    _away_and_back(tr, RED)  # red is 1 again
+    for _ in range(5):  # the new-found red leaves again, and red turns up twice (a duplicate)
+        tr.update([])
+    ids = [s.track_id for k in range(3) for s in tr.update([det(200, 100, RED), det(500, 100, RED)])]
+    assert sorted(set(ids)) == ["3", "4"]  # two reds at once: neither is singled out
+
+
+def test_colours_that_someone_else_wears_give_no_old_id():
+    # a look-alike in view now, or a look-alike who left too: the colours do not single red out
+    assert _away_and_back(_reid_tracker(reid_max_app=0.1, reid_margin=0.1), RED, others=(RED,)) == {"3"}
+    assert _away_and_back(_reid_tracker(reid_max_app=0.1, reid_margin=0.1), RED, gone=(RED2,)) == {"3"}
+    # the same look-alike with a wider tolerance for one person's colours: taken for red's, the newest id
+    assert _away_and_back(_reid_tracker(reid_max_app=0.1, reid_margin=0.1, reid_same_app=0.1), RED,
+                          gone=(RED2,)) == {"1"}
+
+
+def test_the_gallery_forgets_after_reid_max_frames():
+    assert _away_and_back(_reid_tracker(reid_max_app=0.1, reid_margin=0.1, reid_max_frames=20), RED, away=10) == {"1"}
+    assert _away_and_back(_reid_tracker(reid_max_app=0.1, reid_margin=0.1, reid_max_frames=20), RED, away=30) == {"2"}
