@@ -8,6 +8,7 @@ tile (suppression by intersection over the smaller box).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,6 +130,9 @@ class DetectorConfig:
     # groups than it found tall people, so it is off unless people fill much of the frame.
     score_threshold: float = 0.15  # the tracker treats 0.15-0.3 as weak (ByteTrack's second round)
     tiles: tuple[int, int] = (3, 2)  # columns, rows; (1, 1) = whole frame only
+    # the columns chosen for the rows so that tiles come out closest to square (a 4:3 frame 3x2, a
+    # 16:9 one 4x2): the network's input is square, and a stretched tile squeezes a person's width
+    square_tiles: bool = False
     overlap: float = 0.25
     whole_frame: bool = False  # also run once on the whole frame (tall people)
     nms_iou: float = 0.5
@@ -160,9 +164,19 @@ class PersonDetector:
         self._input = self._session.get_inputs()[0].name
         self._outputs = ["detection_scores:0", "detection_boxes:0"]
 
+    def grid(self, width_px: int, height_px: int) -> tuple[int, int]:
+        """(columns, rows) of the tiles for a frame of this size."""
+        c = self.config
+        cols, rows = c.tiles
+        if c.square_tiles and c.tiles != (1, 1):
+            th = height_px / (rows - (rows - 1) * c.overlap)
+            cols = min(range(1, 9), key=lambda k: abs(math.log(width_px / (k - (k - 1) * c.overlap) / th)))
+        return cols, rows
+
     def views(self, width_px: int, height_px: int) -> list[tuple[int, int, int, int]]:
         c = self.config
-        v = tile_grid(width_px, height_px, *c.tiles, c.overlap) if c.tiles != (1, 1) else []
+        grid = self.grid(width_px, height_px)
+        v = tile_grid(width_px, height_px, *grid, c.overlap) if grid != (1, 1) else []
         if c.whole_frame or not v:
             v.append((0, 0, width_px, height_px))
         return v

@@ -39,8 +39,9 @@ TRACKER_DEFAULTS: dict[str, Any] = {"high_score": 0.3, "iou_threshold": 0.2, "lo
 # The station's live detector: the flip pass (WBF) on at most the 2 tiles with the most boxes
 # scoring below 0.6, and tiles no box reached into re-checked every other frame: close to the full
 # flip's accuracy for a fraction of its network runs (docs/perception.md has the figures, chosen on
-# PETS09-S2L1 frames 1-397).
-LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2)
+# PETS09-S2L1 frames 1-397); square tiles (3x2 on PETS's 4:3 frames as before, 4x2 on the demo's 16:9),
+# chosen on a recorded demo run.
+LIVE_DETECTOR = DetectorConfig(flip=True, flip_views=2, empty_view_stride=2, square_tiles=True)
 
 
 # The fixed-lag output's settings (fusion/fixed_lag.py): 3 frames = 0.43 s at PETS09's 7 fps;

@@ -1,4 +1,6 @@
 """Kalman filter, association and track lifecycle of SORT and DeepSORT on synthetic boxes."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -61,6 +63,23 @@ def test_linear_assignment_leaves_costly_pairs_unmatched():
     assert sorted(matches) == [(0, 0), (2, 1)]
     assert ur == [1] and uc == []
     assert linear_assignment(np.zeros((0, 3)), 0.5) == ([], [], [0, 1, 2])
+
+
+@pytest.mark.parametrize("size, grid", [((768, 576), (3, 2)), ((640, 360), (4, 2)), ((1280, 720), (4, 2)),
+                                        ((640, 480), (3, 2)), ((720, 1280), (1, 2))])
+def test_the_station_s_detector_cuts_any_frame_into_near_square_tiles(size, grid):
+    from fusion.detect import PersonDetector
+    from gcs.perception import LIVE_DETECTOR
+
+    det = PersonDetector(config=LIVE_DETECTOR)
+    assert det.grid(*size) == grid
+    views = det.views(*size)
+    assert len(views) == grid[0] * grid[1]
+    for x1, y1, x2, y2 in views:
+        assert 0.7 < (x2 - x1) / (y2 - y1) < 1.45
+    assert max(v[2] for v in views) == size[0] and max(v[3] for v in views) == size[1]
+    fixed = PersonDetector(config=dataclasses.replace(LIVE_DETECTOR, square_tiles=False))
+    assert fixed.grid(*size) == LIVE_DETECTOR.tiles  # a grid asked for is the grid used
 
 
 def test_nms_removes_duplicates_and_tile_fragments():

@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             print(f"gcs track: --tiles expects CxR like 3x2, got {args.tiles!r}", file=sys.stderr)
             return 2
-        det = dataclasses.replace(det, tiles=(c, r))
+        det = dataclasses.replace(det, tiles=(c, r), square_tiles=False)
     if args.max_gap < 0:
         print(f"gcs track: --max-gap must be >= 0, got {args.max_gap}", file=sys.stderr)
         return 2
