@@ -121,9 +121,9 @@ def _stream(turns: dict[str, float], seconds=40.0, fps=7.0, rng=None):
     return events
 
 
-def _run(method_options, events):
+def _run(method_options, events, method="pairwise"):
     """(share of the last 15 s tagged right, each track's evidence for its own watch over the other's)."""
-    m = make_matcher("pairwise", **method_options)
+    m = make_matcher(method, **method_options)
     late = []
     for t, kind, x in events:
         if kind == 0:
@@ -136,12 +136,13 @@ def _run(method_options, events):
     return np.mean(late), margin
 
 
-def test_the_turn_term_tells_two_walkers_apart_where_postures_and_walking_cannot():
+@pytest.mark.parametrize("method", ["pairwise", "aerotag"])
+def test_the_turn_term_tells_two_walkers_apart_where_postures_and_walking_cannot(method):
     events = _stream({"a": 25.0, "b": -25.0})
     terms = MotionTerms((_turn_table(np.random.default_rng(3)),), span_s=2.0)
-    right, margin = _run({"motion_terms": terms}, events)
+    right, margin = _run({"motion_terms": terms}, events, method)
     assert right > 0.9 and margin > 3.0
-    _, margin = _run({}, events)
+    _, margin = _run({}, events, method)
     assert abs(margin) < 1.0  # the same walk and energy: without the turn, nothing to tell them apart
 
 
@@ -188,6 +189,8 @@ def test_the_eval_refuses_to_measure_on_the_seeds_it_learns_on(capsys, tmp_path)
     assert "must differ" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT), "--variants", "gait"])) == 2
     assert "--variants from" in capsys.readouterr().out
+    assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT), "--variants", "nosuch:turn"])) == 2
+    assert "nosuch" in capsys.readouterr().out
     assert motion_terms.run(p.parse_args(["--tracks", str(PETS_GT) + ".missing"])) == 1
     assert "no tracks" in capsys.readouterr().out
     (tmp_path / "bad.txt").write_text("frame id\n1 2\n")

@@ -24,6 +24,9 @@ are unrelated", accumulated step by step:
   `heading_mismatch` outliers), tempered by `heading_weight` since a heading persists. With
   `learn_heading_offset` each pair learns the constant angle between the watch's axis and the
   walking direction (a wrist-worn watch) instead of assuming zero (chest-worn, as the second paper).
+- Learned motion (`motion_terms`, off unless given): the tables of fusion/motion_terms.py (walking
+  or still, turn rate, starts and stops, and a compass table that then replaces the von Mises term),
+  each pair at its lag, added to the step's evidence.
 - Causality. A step's evidence is settled `delay_s` after it (the watch samples at its lags have
   arrived by then); meanwhile the unsettled steps count provisionally at each pair's most probable
   lag, so tags are not `delay_s` late.
@@ -55,6 +58,7 @@ from scipy.optimize import linear_sum_assignment
 
 from fusion.identity import VideoObs, WatchObs, posture_vector
 from fusion.methods._steps import StepMatcher
+from fusion.motion_terms import MotionEvidence, MotionTerms
 from fusion.types import POSTURES, Tag
 
 _NP = len(POSTURES)
@@ -224,7 +228,7 @@ class AeroTagMatcher(StepMatcher):
                  heading_mismatch: float = 0.2, heading_span_s: float = 2.0,
                  moving_m_s: float = 0.6, heading_weight: float = 0.3, evidence_step_s: float = 1.0,
                  learn_heading_offset: bool = False, no_watch_prior: float | None = 0.15,
-                 swap_transfer: bool = True, **kw) -> None:
+                 swap_transfer: bool = True, motion_terms=None, **kw) -> None:
         super().__init__(delay_s=delay_s, watch_tolerance_s=watch_tolerance_s, **kw)
         if not 0 < mismatch < 1:
             raise ValueError("mismatch must be in (0, 1)")
@@ -283,6 +287,13 @@ class AeroTagMatcher(StepMatcher):
         self._i0e = _i0e
         self._prior_sum = np.ones(_NP)  # running posture counts (Laplace start) for pi
         self._succ_of: dict[str, str] = {}  # vanished track -> its successor
+        # learned motion terms (fusion/motion_terms.py: walking or still, turn rate, starts and stops,
+        # compass), given as MotionTerms or a saved file's path; a heading table replaces the compass
+        # term above (it knows the offsets it was counted with)
+        self._mterms = None if motion_terms is None else MotionEvidence(
+            motion_terms if isinstance(motion_terms, MotionTerms) else MotionTerms.load(motion_terms), _WatchStore)
+        if self._mterms is not None and self._mterms.terms.table("heading") is not None:
+            self.heading_weight = 0.0
 
     # ------------------------------------------------------------ storage
     def _on_new_watch(self, watch_id: str) -> None:
@@ -293,6 +304,8 @@ class AeroTagMatcher(StepMatcher):
         self._hz = [np.concatenate([h, np.zeros((nt, 1))], axis=1) for h in self._hz]
         self.A = np.concatenate([self.A, np.broadcast_to(self._lag_prior, (nt, 1, len(self.lags)))], axis=1)
         self._lag_map = np.concatenate([self._lag_map, np.full((nt, 1), self._prior_arg, np.intp)], axis=1)
+        if self._mterms is not None:
+            self._mterms.add_watch()
 
     def add_watch(self, obs: WatchObs) -> None:
         super().add_watch(obs)
@@ -308,6 +321,8 @@ class AeroTagMatcher(StepMatcher):
             self._store.offset[w] = float(np.median(d))
         if vec is not None:
             self._prior_sum += vec
+        if self._mterms is not None:
+            self._mterms.add(w, obs)
 
     def _new_row(self, track_id: str) -> int:
         if self._rows_used == self.C.shape[0]:
@@ -594,8 +609,12 @@ class AeroTagMatcher(StepMatcher):
         self._accumulate(step, sel, w, logz)
 
     def _extra_log_lr(self, t_s: float, step: list[VideoObs], sel, w: np.ndarray) -> np.ndarray | float:
-        """Further evidence per (track, watch) for this step, at each pair's lag before it (a method's hook)."""
-        return 0.0
+        """Further evidence per (track, watch) for this step, at each pair's lag before it: the learned
+        motion terms, when given (a method's hook)."""
+        if self._mterms is None:
+            return 0.0
+        return w[:, None] * self._mterms.log_lr(t_s, [self.tracks[o.track_id].en_history for o in step],
+                                                self.lags, self._lag_map[sel], self._store, self.watch_tolerance_s)
 
     def _accumulate(self, step: list[VideoObs], sel, w: np.ndarray, logz: np.ndarray) -> None:
         """Add the step's evidence `logz` (tracks x watches) to each pair's story."""

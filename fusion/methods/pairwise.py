@@ -35,7 +35,6 @@ import numpy as np
 
 from fusion.identity import WatchObs
 from fusion.methods.aerotag import _NP, AeroTagMatcher, _matmul, _WatchStore
-from fusion.motion_terms import MotionEvidence, MotionTerms
 
 
 def _confusion(error: float) -> np.ndarray:
@@ -60,7 +59,7 @@ class PairwiseMatcher(AeroTagMatcher):
         if still_acc_m_s2 <= 0 or motion_weight < 0:
             raise ValueError("still_acc_m_s2 must be > 0 and motion_weight >= 0")
         super().__init__(tag_threshold_nats=tag_threshold_nats, inherit_weight=inherit_weight,
-                         moving_m_s=moving_m_s, **kw)
+                         moving_m_s=moving_m_s, motion_terms=motion_terms, **kw)
         self.Cv, self.Cw = _confusion(video_error), _confusion(watch_error)
         self.swap_nats = None if swap_nats is None else float(swap_nats)
         if memory_s is not None and memory_s <= 0:
@@ -72,19 +71,13 @@ class PairwiseMatcher(AeroTagMatcher):
         # stop/start: P(both sides say "moving" or "still" alike) under one person and under two
         self._motion_err = float(motion_error)
         self._acc = _WatchStore()  # the watches' linear acceleration, in the store's heading column
-        # learned motion terms (fusion/motion_terms.py), given as MotionTerms or a saved file's path;
-        # they replace the stop/start table above, whose error rate is a guess
-        self._mterms = None if motion_terms is None else MotionEvidence(
-            motion_terms if isinstance(motion_terms, MotionTerms) else MotionTerms.load(motion_terms), _WatchStore)
-        if self._mterms is not None and self._mterms.terms.table("heading") is not None:
-            self.heading_weight = 0.0
+        # learned motion terms (`motion_terms`, kept by AeroTagMatcher) replace the stop/start table
+        # above, whose error rate is a guess
 
     # ------------------------------------------------------------ input
     def _on_new_watch(self, watch_id: str) -> None:
         super()._on_new_watch(watch_id)
         self._acc.add_watch()
-        if self._mterms is not None:
-            self._mterms.add_watch()
 
     def add_watch(self, obs: WatchObs) -> None:
         if obs.acc_lin_m_s2 is not None and not (math.isfinite(obs.acc_lin_m_s2) and obs.acc_lin_m_s2 >= 0):
@@ -92,8 +85,6 @@ class PairwiseMatcher(AeroTagMatcher):
         super().add_watch(obs)
         if obs.acc_lin_m_s2 is not None:
             self._acc.add(self._w[obs.watch_id], obs.t_s, None, obs.acc_lin_m_s2)
-        if self._mterms is not None:
-            self._mterms.add(self._w[obs.watch_id], obs)
 
     # ------------------------------------------------------------ evidence
     def _posture_lr(self, pvn: np.ndarray, pw: np.ndarray) -> np.ndarray:
@@ -156,9 +147,7 @@ class PairwiseMatcher(AeroTagMatcher):
 
     def _extra_log_lr(self, t_s, step, sel, w):
         if self._mterms is not None:
-            return w[:, None] * self._mterms.log_lr(t_s, [self.tracks[o.track_id].en_history for o in step],
-                                                    self.lags, self._lag_map[sel], self._store,
-                                                    self.watch_tolerance_s)
+            return super()._extra_log_lr(t_s, step, sel, w)
         return w[:, None] * self._motion_log_lr(t_s, step, self._lag_map[sel])
 
     def _accumulate(self, step, sel, w, logz) -> None:

@@ -29,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=BASELINES, help="methods run beside pairwise + motion terms")
     p.add_argument("--variants", default="moving,turn,onset,heading,all",
                    help="pairwise + which terms, each a column: names joined by '+', 'all', and 'nocompass' "
-                        "(the compass ignored: a heading table at weight 0 replaces aerotag's)")
+                        "(the compass ignored: a heading table at weight 0 replaces aerotag's); "
+                        "METHOD:TERMS for another method with those terms, e.g. aerotag:moving+turn")
     p.add_argument("--weight-seeds", default=None, help="of the training seeds, those the weight is chosen on (default all)")
     p.add_argument("--span-s", type=float, default=2.0, help="the track features' span")
     p.add_argument("--save", default=None, help="write the tables learned on ALL people here (JSON)")
@@ -210,7 +211,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     weights = [float(w) for w in args.weights.split(",")]
     weight_seeds = [int(s) for s in args.weight_seeds.split(",")] if args.weight_seeds else train_seeds
-    names = {k for v in args.variants.split(",") for k in v.split("+") if k}
+    variants = []  # (column, base method, terms kept): "moving+turn" is pairwise's, "aerotag:turn" aerotag's
+    for v in (v for v in args.variants.split(",") if v):
+        base, _, v = v.rpartition(":")
+        variants.append((f"{base or 'pairwise'}+{v}", base or "pairwise", set(TERMS) if v == "all" else set(v.split("+"))))
+    if unknown_method("gcs eval motion-terms", [b for _, b, _ in variants]):
+        return 2
+    names = {k for _, _, keep in variants for k in keep}
     if not set(weight_seeds) <= set(train_seeds) or not names <= set(TERMS) | {"all", "nocompass"}:
         print(f"gcs eval motion-terms: --weight-seeds must be training seeds; --variants from {', '.join(TERMS)}, "
               "all, nocompass")
@@ -267,7 +274,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"{c:>8s} {mannwhitneyu(a, b).statistic / (len(a) * len(b)):6.3f} {a.mean():9.3f} {b.mean():11.3f} "
               f"{len(a) + len(b):8d}", flush=True)
 
-    variants = [("pairwise+" + v, set(TERMS) if v == "all" else set(v.split("+"))) for v in args.variants.split(",") if v]
     cols = methods + [v[0] for v in variants]
     print("\nMOTA % over all video observations, as `gcs eval fusion-pets` (watchless people given a watch, % of theirs):")
     print(f"{'seed':>4s} " + " ".join(f"{c:>20s}" for c in cols))
@@ -277,8 +283,8 @@ def run(args: argparse.Namespace) -> int:
         row = {}
         for m in methods:
             row[m] = score(run_matcher(m, events), truth, pw, set(people), True)
-        for name, keep in variants:
-            parts = [score(run_matcher("pairwise", events, motion_terms=_variant(terms, keep)), truth, pw, test, f == 0)
+        for name, base, keep in variants:
+            parts = [score(run_matcher(base, events, motion_terms=_variant(terms, keep)), truth, pw, test, f == 0)
                      for f, (test, terms) in enumerate(learned)]
             row[name] = tuple(sum(x) for x in zip(*parts))
         cells = []
