@@ -1,6 +1,7 @@
 """The `calibrated` matcher and the family of posture statistics it is judged on."""
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -124,7 +125,13 @@ def test_the_e2e_eval_feeds_the_fuser_what_the_posture_models_say():
     assert any(len(e.probs) == len(POSTURES) for e in video)
     assert any(len(e.probs) == len(POSTURES) for e in watch)
     tags = fuse_feed(feed, "calibrated")
-    assert len(tags) == len(video)  # one step per emission: a track coasting through two gets two tags
+    # one tag per video estimate with a frame newer than its track's last: a track the posture engine
+    # still emits, with its last window, after the tracker lost it has nothing new to fuse
+    last, fresh = {}, 0
+    for e in video:
+        fresh += e.t_s > last.get(e.subject_id, -math.inf)
+        last[e.subject_id] = max(e.t_s, last.get(e.subject_id, -math.inf))
+    assert len(tags) == fresh and fresh < len(video)
     assert 0.0 <= score_tags(tags, assign_at, person_watch) <= 1.0
     # --count tagged: the same tags, the tentative ones without their watch
     tagged = fuse_feed(feed, "calibrated", tagged_only=True)
