@@ -25,8 +25,8 @@
      `reid_max_frames` frames are kept as a gallery of (id, mean colour descriptor); the new track
      takes the id of the entry whose descriptor is closest to the mean of its own, when that is
      closer than `reid_max_app`, closer by `reid_margin` than any other entry (entries within
-     `reid_same_app` of each other are one person: the newest of their ids) and than every track alive now (a colour someone in view also
-     wears proves nothing). Its new id is never reported;
+     `reid_same_app` of each other are one person: the newest of their ids) and than every track
+     alive now (a colour someone in view also wears proves nothing). Its new id is never reported;
      the identity the station built for the old id carries on;
   4. report confirmed tracks that were seen in this frame (or at most `report_lost` frames ago, at
      their predicted box), with the Kalman estimate or (`report_box="detection"`) the matched

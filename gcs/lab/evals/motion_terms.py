@@ -214,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     variants = []  # (column, base method, terms kept): "moving+turn" is pairwise's, "aerotag:turn" aerotag's
     for v in (v for v in args.variants.split(",") if v):
         base, _, v = v.rpartition(":")
-        variants.append((f"{base or 'pairwise'}+{v}", base or "pairwise", set(TERMS) if v == "all" else set(v.split("+"))))
+        base = base or "pairwise"
+        variants.append((f"{base}+{v}", base, set(TERMS) if v == "all" else set(v.split("+"))))
     if unknown_method("gcs eval motion-terms", [b for _, b, _ in variants]):
         return 2
     names = {k for _, _, keep in variants for k in keep}
@@ -284,8 +285,8 @@ def run(args: argparse.Namespace) -> int:
         for m in methods:
             row[m] = score(run_matcher(m, events), truth, pw, set(people), True)
         for name, base, keep in variants:
-            parts = [score(run_matcher(base, events, motion_terms=_variant(terms, keep)), truth, pw, test, f == 0)
-                     for f, (test, terms) in enumerate(learned)]
+            parts = [score(run_matcher(base, events, motion_terms=_variant(terms, keep)), truth, pw, test,
+                           f == 0) for f, (test, terms) in enumerate(learned)]
             row[name] = tuple(sum(x) for x in zip(*parts))
         cells = []
         for c in cols:
