@@ -29,7 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--period", type=float, default=0.5, help="posture emission period, seconds")
     p.add_argument("--posture-error", type=float, default=0.15,
                    help="posture error rate per side when no posture models are installed")
-    p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--seed", type=int, default=100,
+                   help="the posture errors' random stream (--postures noisy only: with the models the chain is "
+                        "deterministic)")
     p.add_argument("--max-s", type=float, default=None, help="only the first S seconds of each scenario")
     add_count_argument(p)
     p.add_argument("--postures", choices=["models", "noisy"], default=None,
