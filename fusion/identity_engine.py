@@ -43,6 +43,7 @@ class FusionEngine:
         self.tags: dict[str, Tag] = {}
         self._steps = StepGrouper()
         self._frame_t: dict[str, float] = {}  # track -> the newest frame time its estimates had
+        self._frame_t_cap = 4096
         self.errors = 0  # estimates and steps refused (bad posture or probabilities)
 
     @classmethod
@@ -79,9 +80,9 @@ class FusionEngine:
         if last is not None and est.t_s <= last:
             return False
         self._frame_t[est.subject_id] = est.t_s
-        if len(self._frame_t) > 4096:  # forget tracks gone for a minute
-            newest = max(self._frame_t.values())
-            self._frame_t = {k: v for k, v in self._frame_t.items() if v >= newest - 60.0}
+        if len(self._frame_t) > self._frame_t_cap:  # forget tracks gone for a minute
+            self._frame_t = {k: v for k, v in self._frame_t.items() if v >= est.t_s - 60.0}
+            self._frame_t_cap = max(4096, 2 * len(self._frame_t))  # no rescan on every estimate
         return True
 
     def flush(self) -> list[Tag]:
